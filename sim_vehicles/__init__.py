@@ -1,0 +1,3 @@
+"""sim_vehicles: simulated quadrotors that speak MAVLink 2 over UDP like PX4 SITL."""
+
+__version__ = "0.1.0"

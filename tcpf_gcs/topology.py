@@ -1,0 +1,308 @@
+"""Link schedules: time-varying digraphs, their Laplacians and exact window integrals.
+
+A schedule is a sequence of slots, each a digraph held for a duration: either repeated forever
+(``periodic``) or played once and followed by a tail digraph held forever (``finite``).
+Edge ``(i, j)`` means *i receives from j*: information flows j → i (DESIGN §2, the paper's
+convention). Public functions take and return *vehicle ids*; matrices are indexed by the
+position of a vehicle id in :attr:`Schedule.vehicle_ids`.
+
+Slot ``k`` is active on the half-open interval ``[s_k, s_k + d_k)`` of mission time. Durations
+are exact rationals (:class:`fractions.Fraction`), so window integrals and switch instants are
+exact; float accessors are provided for the hot paths of agents and integrators.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tcpf_gcs.config import FieldError
+
+__all__ = [
+    "Digraph",
+    "Edge",
+    "Schedule",
+    "Slot",
+    "digraph_from_edges",
+    "laplacian",
+]
+
+Edge = tuple[int, int]
+"""A directed edge ``(i, j)`` between vehicle ids: i receives from j."""
+
+Number = Fraction | int | float
+
+
+def _exact(x: Number) -> Fraction:
+    if isinstance(x, float):
+        if not math.isfinite(x):
+            raise ValueError(f"time must be finite, got {x}")
+        return Fraction(x)
+    return Fraction(x)
+
+
+@dataclass(frozen=True)
+class Digraph:
+    """A digraph on vehicle ids, by its edges ``(i, j)`` (i receives from j)."""
+
+    edges: frozenset[Edge]
+    name: str = ""
+
+    def neighbours(self, i: int) -> tuple[int, ...]:
+        """Vehicles j that i receives from (``N_i``), sorted."""
+        return tuple(sorted(j for (k, j) in self.edges if k == i))
+
+
+@dataclass(frozen=True)
+class Slot:
+    """One digraph held for ``duration_s`` seconds."""
+
+    graph: Digraph
+    duration_s: Fraction
+
+
+def laplacian(edges: Iterable[Edge], index: dict[int, int], weight: float = 1.0) -> NDArray:
+    """Laplacian L = Δ − A of a digraph; ``index`` maps vehicle id to row/column."""
+    n = len(index)
+    L = np.zeros((n, n))
+    for i, j in edges:
+        a, b = index[i], index[j]
+        L[a, b] -= weight
+        L[a, a] += weight
+    return L
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """A link schedule over a fixed set of vehicles.
+
+    Parameters
+    ----------
+    vehicle_ids
+        The vehicles (graph nodes), in matrix order.
+    slots
+        Digraphs with durations, played in order.
+    periodic
+        ``True``: the slots repeat forever. ``False``: they play once, then ``tail`` holds.
+    tail
+        Digraph held forever after the last slot of a finite schedule.
+    """
+
+    vehicle_ids: tuple[int, ...]
+    slots: tuple[Slot, ...]
+    periodic: bool = True
+    tail: Digraph | None = None
+
+    def __post_init__(self) -> None:
+        if not self.slots:
+            raise FieldError("slots", "a schedule needs at least one slot")
+        if len(set(self.vehicle_ids)) != len(self.vehicle_ids):
+            raise FieldError("vehicle_ids", "vehicle ids must be unique")
+        if not self.periodic and self.tail is None:
+            raise FieldError("tail", "a finite schedule needs a tail graph")
+        if self.periodic and self.tail is not None:
+            raise FieldError("tail", "a periodic schedule has no tail graph")
+        known = set(self.vehicle_ids)
+        graphs = [(f"slots[{k}]", s.graph) for k, s in enumerate(self.slots)]
+        if self.tail is not None:
+            graphs.append(("tail", self.tail))
+        for where, g in graphs:
+            for i, j in sorted(g.edges):
+                for v in (i, j):
+                    if v not in known:
+                        raise FieldError(
+                            f"{where}.edges", f"edge [{i}, {j}] names unknown vehicle {v}"
+                        )
+                if i == j:
+                    raise FieldError(f"{where}.edges", f"edge [{i}, {j}] is a self-loop")
+        for k, s in enumerate(self.slots):
+            if not s.duration_s > 0:
+                raise FieldError(f"slots[{k}].duration_s", f"must be > 0 s (got {s.duration_s})")
+
+    # ----------------------------------------------------------------------------- building
+
+    @classmethod
+    def from_edge_lists(
+        cls,
+        vehicle_ids: Sequence[int],
+        slots: Sequence[tuple[Sequence[Sequence[int]], Number]],
+        *,
+        periodic: bool = True,
+        tail: Sequence[Sequence[int]] | None = None,
+        names: Sequence[str] | None = None,
+    ) -> Schedule:
+        """Build a schedule from ``[(edges, duration_s), ...]``, rejecting duplicate edges."""
+        built = []
+        for k, (edges, duration) in enumerate(slots):
+            name = names[k] if names else ""
+            built.append(Slot(digraph_from_edges(edges, f"slots[{k}].edges", name), _exact(duration)))
+        tail_g = digraph_from_edges(tail, "tail", "tail") if tail is not None else None
+        return cls(tuple(vehicle_ids), tuple(built), periodic, tail_g)
+
+    # ----------------------------------------------------------------------------- structure
+
+    @property
+    def n(self) -> int:
+        """Number of vehicles."""
+        return len(self.vehicle_ids)
+
+    @cached_property
+    def index(self) -> dict[int, int]:
+        """Vehicle id → matrix row/column."""
+        return {v: k for k, v in enumerate(self.vehicle_ids)}
+
+    @cached_property
+    def starts_s(self) -> tuple[Fraction, ...]:
+        """Start instant of each slot within one pass of the slot sequence."""
+        out, t = [], Fraction(0)
+        for s in self.slots:
+            out.append(t)
+            t += s.duration_s
+        return tuple(out)
+
+    @cached_property
+    def period_s(self) -> Fraction:
+        """Length of one pass of the slot sequence (the period of a periodic schedule)."""
+        return sum((s.duration_s for s in self.slots), Fraction(0))
+
+    @cached_property
+    def _starts_f(self) -> list[float]:
+        return [float(s) for s in self.starts_s]
+
+    @cached_property
+    def _edge_sets(self) -> list[frozenset[Edge]]:
+        return [s.graph.edges for s in self.slots]
+
+    @cached_property
+    def union_edges(self) -> frozenset[Edge]:
+        """Every edge that is ever active."""
+        out: set[Edge] = set()
+        for s in self.slots:
+            out |= s.graph.edges
+        if self.tail is not None:
+            out |= self.tail.edges
+        return frozenset(out)
+
+    # ----------------------------------------------------------------------------- at a time
+
+    def slot_index_at(self, t_s: Number) -> int | None:
+        """Index of the slot active at mission time ``t_s`` (``None``: the tail is active)."""
+        if t_s < 0:
+            raise ValueError(f"the schedule starts at mission time 0, got t = {t_s}")
+        if isinstance(t_s, float):
+            p = float(self.period_s)
+            if self.periodic:
+                t_s = math.fmod(t_s, p)
+            elif t_s >= p:
+                return None
+            return bisect.bisect_right(self._starts_f, t_s) - 1
+        t = Fraction(t_s)
+        if self.periodic:
+            t = t % self.period_s
+        elif t >= self.period_s:
+            return None
+        return bisect.bisect_right(self.starts_s, t) - 1
+
+    def graph_at(self, t_s: Number) -> Digraph:
+        """The digraph active at mission time ``t_s``."""
+        k = self.slot_index_at(t_s)
+        if k is None:
+            assert self.tail is not None
+            return self.tail
+        return self.slots[k].graph
+
+    def is_active(self, i: int, j: int, t_s: Number) -> bool:
+        """Whether i receives from j at mission time ``t_s``."""
+        return (i, j) in self.graph_at(t_s).edges
+
+    def laplacian_at(self, t_s: Number) -> NDArray:
+        """L(t) = Δ(t) − A(t) at mission time ``t_s``."""
+        return laplacian(self.graph_at(t_s).edges, self.index)
+
+    def next_switch_after(self, t_s: Number) -> Fraction | None:
+        """First slot boundary strictly after ``t_s`` (``None`` once the tail holds forever)."""
+        t = _exact(t_s)
+        if t < 0:
+            return Fraction(0)
+        if self.periodic:
+            base = (t // self.period_s) * self.period_s
+            local = t - base
+            k = bisect.bisect_right(self.starts_s, local)
+            nxt = self.starts_s[k] if k < len(self.starts_s) else self.period_s
+            return base + nxt
+        if t >= self.period_s:
+            return None
+        k = bisect.bisect_right(self.starts_s, t)
+        return self.starts_s[k] if k < len(self.starts_s) else self.period_s
+
+    # ----------------------------------------------------------------------------- integrals
+
+    def edge_integrals(self, t0_s: Number, window_s: Number) -> dict[Edge, Fraction]:
+        """Exact ∫_{t0}^{t0+T} A_ij(τ) dτ for every edge active somewhere in the window.
+
+        This is the weight of edge (i, j) in the integrated digraph (= −(∫L)_ij).
+        """
+        t0, T = _exact(t0_s), _exact(window_s)
+        if t0 < 0 or T < 0:
+            raise ValueError("window start and length must be >= 0")
+        out: dict[Edge, Fraction] = {}
+        for edges, dt in self._pieces(t0, t0 + T):
+            for e in edges:
+                out[e] = out.get(e, Fraction(0)) + dt
+        return out
+
+    def integrated_laplacian(
+        self, t0_s: Number, window_s: Number, *, exact: bool = False
+    ) -> NDArray:
+        """∫_{t0}^{t0+T} L(τ) dτ; with ``exact=True`` an object array of Fractions."""
+        w = self.edge_integrals(t0_s, window_s)
+        n = self.n
+        if exact:
+            L = np.full((n, n), Fraction(0), dtype=object)
+        else:
+            L = np.zeros((n, n))
+        for (i, j), v in w.items():
+            a, b = self.index[i], self.index[j]
+            val = v if exact else float(v)
+            L[a, b] -= val
+            L[a, a] += val
+        return L
+
+    def _pieces(self, t0: Fraction, t1: Fraction) -> Iterable[tuple[frozenset[Edge], Fraction]]:
+        """Split [t0, t1) into (edges, length) pieces of constant graph."""
+        P = self.period_s
+        t = t0
+        while t < t1:
+            if not self.periodic and t >= P:
+                assert self.tail is not None
+                yield self.tail.edges, t1 - t
+                return
+            base = (t // P) * P if self.periodic else Fraction(0)
+            local = t - base
+            k = bisect.bisect_right(self.starts_s, local) - 1
+            end = base + self.starts_s[k] + self.slots[k].duration_s
+            stop = min(end, t1)
+            yield self.slots[k].graph.edges, stop - t
+            t = stop
+
+
+def digraph_from_edges(
+    edges: Sequence[Sequence[int]] | None, where: str = "edges", name: str = ""
+) -> Digraph:
+    """A :class:`Digraph` from ``[[i, j], ...]``; FieldError at ``where`` on duplicates."""
+    seen: set[Edge] = set()
+    for e in edges or ():
+        if len(e) != 2:
+            raise FieldError(where, f"an edge is a pair [i, j], got {list(e)}")
+        pair = (int(e[0]), int(e[1]))
+        if pair in seen:
+            raise FieldError(where, f"duplicate edge [{pair[0]}, {pair[1]}]")
+        seen.add(pair)
+    return Digraph(frozenset(seen), name)
