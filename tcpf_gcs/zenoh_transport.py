@@ -1,0 +1,1133 @@
+"""Zenoh transport of tcpf: the one module of the project that imports :mod:`zenoh`.
+
+A :class:`FleetSession` is a process's single Zenoh session for one fleet. It
+
+* publishes :mod:`tcpf_gcs.wire` messages on ``tcpf/<fleet>/<vehicle>/<topic>`` (declared
+  publishers are cached; each sender stream gets its own sequence numbers);
+* receives through ONE wildcard subscriber (``tcpf/<fleet>/**`` by default; DESIGN §5: the
+  Python callback per sample dominates CPU, so one subscriber per process, not one per key),
+  decodes and validates every sample (fleet tag, version, sender id against the key, replays)
+  and hands accepted ones to handlers registered per message type; every drop is counted by
+  reason (:class:`TransportCounters`);
+* declares liveliness tokens ``tcpf/<fleet>/<id>/alive`` and tracks who is alive;
+* serves commands as queryables ``tcpf/<fleet>/<id>/cmd`` and sends them (:meth:`command`).
+
+Threads: Zenoh calls every callback (sample handlers, command handlers, join/leave callbacks)
+from its own threads: one Python thread per subscriber, queryable and liveliness subscriber,
+never the thread that created the session. Keep callbacks short (hand the message to your own
+loop through a queue); a slow sample handler delays every later sample of that subscriber.
+
+Configuration (:class:`ZenohSettings`): the embedded default is one *router* session, hosted by
+the process that owns the fleet's rendezvous point, listening on ``tcp/127.0.0.1:<port>``, and
+every other process a *client* of it (DESIGN §5: 20 clients through one router use ~1.6 cores,
+20 full-mesh peers saturate both). Multicast scouting is always off and nothing listens beyond
+the loopback interface unless a user's JSON5 file says so. The user's JSON5 file (routers on
+other hosts, TLS, user/password authentication) wins over every default. See
+``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Generic, Literal, TypeVar
+
+import zenoh
+
+from tcpf_gcs.config import ConfigError
+from tcpf_gcs.wire import (
+    Body,
+    Command,
+    Coord,
+    Direction,
+    DropReason,
+    Envelope,
+    Event,
+    Header,
+    MavlinkFrame,
+    MsgType,
+    ReplayGuard,
+    Reply,
+    ReplyStatus,
+    Telemetry,
+    UnknownTypeError,
+    UnsupportedVersionError,
+    WireError,
+    alive_key,
+    check_fleet_name,
+    command_key,
+    data_key,
+    decode,
+    encode,
+    fleet_prefix,
+    fleet_tag,
+    is_ground_station_id,
+    is_vehicle_id,
+    parse_alive_key,
+    parse_data_key,
+    route_problem,
+)
+
+__all__ = [
+    "CommandHandler",
+    "FleetSession",
+    "Received",
+    "TransportCounters",
+    "TransportError",
+    "ZenohSettings",
+    "default_ground_station_id",
+]
+
+_log = logging.getLogger(__name__)
+
+BodyT = TypeVar("BodyT", bound=Body)
+Mode = Literal["peer", "client", "router"]
+_MODES = ("peer", "client", "router")
+_LOOPBACK = "127.0.0.1"
+_U32 = 0xFFFF_FFFF
+
+
+class TransportError(RuntimeError):
+    """A Zenoh session could not be opened or used (the message names the endpoints)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Settings
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How a process's Zenoh session is configured.
+
+    Build with the class methods: :meth:`embedded` (the default topology),
+    :meth:`loopback_router`, :meth:`loopback_client`, :meth:`loopback_peer`, :meth:`from_file`.
+
+    Parameters
+    ----------
+    mode
+        Zenoh mode: ``"router"`` (the rendezvous point others connect to), ``"client"`` (one
+        connection to a router; the cheapest for many processes) or ``"peer"`` (connects to
+        every other peer it learns of: a full mesh).
+    listen
+        Zenoh locators to listen on (``tcp/127.0.0.1:7447``); empty: listen nowhere.
+    connect
+        Zenoh locators to connect to.
+    config_file
+        A user's Zenoh JSON5 file. Every key it sets wins over the fields above (see
+        :meth:`zenoh_config`).
+    user, password
+        Credentials for Zenoh's user/password authentication (``transport/auth/usrpwd``),
+        given together. A router that requires authentication also needs ``credentials_file``.
+    credentials_file
+        File of accepted ``user:password`` lines, one per line (``usrpwd/dictionary_file``):
+        set on the session that others connect to (the router).
+    connect_timeout_s
+        How long opening the session keeps retrying ``connect`` (s); None: Zenoh's default
+        (a client fails at once when its router is not up; routers and peers retry forever
+        in the background).
+    """
+
+    mode: Mode
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_file: Path | None = None
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+    credentials_file: Path | None = None
+    connect_timeout_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in _MODES:
+            raise ValueError(f"Zenoh mode must be one of {_MODES}, got {self.mode!r}")
+        for name in ("listen", "connect"):
+            value = getattr(self, name)
+            if isinstance(value, str):
+                raise ValueError(f"{name} must be a sequence of locators, got the string {value!r}")
+            value = tuple(value)
+            for loc in value:
+                proto, sep, addr = str(loc).partition("/")
+                if not (sep and proto and addr):
+                    raise ValueError(
+                        f"{name}: {loc!r} is not a Zenoh locator like tcp/127.0.0.1:7447"
+                    )
+            object.__setattr__(self, name, value)
+        if (self.user is None) != (self.password is None):
+            raise ValueError("user and password must be given together")
+        for name in ("config_file", "credentials_file"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, Path(value))
+        if self.connect_timeout_s is not None and not (
+            math.isfinite(self.connect_timeout_s) and self.connect_timeout_s >= 0.0
+        ):
+            raise ValueError(f"connect_timeout_s must be >= 0 s, got {self.connect_timeout_s!r}")
+
+    # -- constructors -------------------------------------------------------------------------
+
+    @classmethod
+    def loopback_router(
+        cls,
+        port: int,
+        *,
+        credentials_file: Path | str | None = None,
+        user: str | None = None,
+        password: str | None = None,
+    ) -> ZenohSettings:
+        """A router listening on ``tcp/127.0.0.1:<port>`` only (use ``PortPlan.zenoh(k)``)."""
+        return cls(
+            mode="router",
+            listen=(_tcp(port),),
+            credentials_file=None if credentials_file is None else Path(credentials_file),
+            user=user,
+            password=password,
+        )
+
+    @classmethod
+    def loopback_client(
+        cls,
+        port: int,
+        *,
+        user: str | None = None,
+        password: str | None = None,
+        connect_timeout_s: float | None = None,
+    ) -> ZenohSettings:
+        """A client of the router at ``tcp/127.0.0.1:<port>``; it listens nowhere."""
+        return cls(
+            mode="client",
+            connect=(_tcp(port),),
+            user=user,
+            password=password,
+            connect_timeout_s=connect_timeout_s,
+        )
+
+    @classmethod
+    def loopback_peer(
+        cls,
+        connect_ports: Iterable[int] = (),
+        *,
+        listen_port: int = 0,
+        user: str | None = None,
+        password: str | None = None,
+    ) -> ZenohSettings:
+        """A peer listening on ``tcp/127.0.0.1:<listen_port>`` (0: any free port).
+
+        It connects to ``connect_ports`` and, through gossip, to every peer it learns of
+        (a full mesh: more CPU than clients of one router for many processes).
+        """
+        return cls(
+            mode="peer",
+            listen=(_tcp(listen_port, allow_zero=True),),
+            connect=tuple(_tcp(p) for p in connect_ports),
+            user=user,
+            password=password,
+        )
+
+    @classmethod
+    def embedded(
+        cls,
+        port: int,
+        *,
+        rendezvous: bool,
+        user: str | None = None,
+        password: str | None = None,
+        credentials_file: Path | str | None = None,
+    ) -> ZenohSettings:
+        """The default topology: one loopback router, everyone else its client.
+
+        Parameters
+        ----------
+        port
+            The router's TCP port, ``PortPlan.zenoh(0)`` for a fleet.
+        rendezvous
+            True for the one process that hosts the router (the launcher or the GCS).
+        """
+        if rendezvous:
+            return cls.loopback_router(
+                port, credentials_file=credentials_file, user=user, password=password
+            )
+        return cls.loopback_client(port, user=user, password=password)
+
+    @classmethod
+    def from_file(cls, path: Path | str, *, base: ZenohSettings | None = None) -> ZenohSettings:
+        """Settings that use the user's Zenoh JSON5 file ``path`` over ``base``.
+
+        The file is read and checked by Zenoh now. Its ``mode``, if set, becomes
+        :attr:`mode`; every key it sets wins over ``base`` when the session is configured.
+        ``base`` defaults to a client with no endpoints (a file is then expected to say where
+        to connect).
+
+        Raises
+        ------
+        ConfigError
+            Naming the file: it does not exist, is not JSON5/JSON/YAML, or Zenoh rejects it.
+        """
+        path = Path(path)
+        file_cfg = _load_file(path)
+        mode = json.loads(file_cfg.get_json("mode"))
+        base = base if base is not None else cls(mode="client")
+        return replace(base, config_file=path, mode=mode if mode is not None else base.mode)
+
+    def with_credentials(self, user: str, password: str) -> ZenohSettings:
+        """These settings with user/password authentication."""
+        return replace(self, user=user, password=password)
+
+    # -- the Zenoh configuration --------------------------------------------------------------
+
+    def _defaults(self) -> list[tuple[str, Any]]:
+        items: list[tuple[str, Any]] = [
+            ("mode", self.mode),
+            ("listen/endpoints", list(self.listen)),
+            ("connect/endpoints", list(self.connect)),
+            ("scouting/multicast/enabled", False),
+        ]
+        if self.mode != "peer":
+            # Routers and clients need not wait for scouting before open() returns.
+            items.append(("scouting/delay", 0))
+        if self.connect_timeout_s is not None:
+            items.append(("connect/timeout_ms", round(self.connect_timeout_s * 1000)))
+        if self.user is not None:
+            items.append(("transport/auth/usrpwd/user", self.user))
+            items.append(("transport/auth/usrpwd/password", self.password))
+        if self.credentials_file is not None:
+            items.append(("transport/auth/usrpwd/dictionary_file", str(self.credentials_file)))
+        return items
+
+    def zenoh_config(self) -> zenoh.Config:
+        """The :class:`zenoh.Config` of these settings.
+
+        Without a file: Zenoh's built-in defaults overridden by the fields of these settings
+        (multicast scouting off). With a file: the file as written, plus each of those fields
+        for which the file leaves Zenoh's built-in default in place (so a file that says
+        nothing about ``listen`` still listens only where these settings say, never on
+        Zenoh's all-interfaces default).
+        """
+        if self.config_file is None:
+            cfg = zenoh.Config()
+            for key, value in self._defaults():
+                cfg.insert_json5(key, json.dumps(value))
+            return cfg
+        cfg = _load_file(self.config_file)
+        builtin = zenoh.Config()
+        for key, value in self._defaults():
+            if cfg.get_json(key) == builtin.get_json(key):
+                cfg.insert_json5(key, json.dumps(value))
+        return cfg
+
+    def describe(self) -> str:
+        """One line for error messages and logs (no password)."""
+        parts = [f"mode={self.mode}"]
+        if self.listen:
+            parts.append("listen=" + ",".join(self.listen))
+        if self.connect:
+            parts.append("connect=" + ",".join(self.connect))
+        if self.config_file is not None:
+            parts.append(f"file={self.config_file}")
+        if self.user is not None:
+            parts.append(f"user={self.user}")
+        return " ".join(parts)
+
+
+def _tcp(port: int, *, allow_zero: bool = False) -> str:
+    lo = 0 if allow_zero else 1
+    if not isinstance(port, int) or not lo <= port <= 65535:
+        raise ValueError(f"TCP port must be in {lo}..65535, got {port!r}")
+    return f"tcp/{_LOOPBACK}:{port}"
+
+
+def _load_file(path: Path) -> zenoh.Config:
+    if not path.is_file():
+        raise ConfigError(str(path), None, "Zenoh configuration file does not exist")
+    try:
+        return zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        # Zenoh appends the Rust source location (" at /root/.cargo/..."): drop it.
+        text = str(exc).split(" at /", 1)[0].strip()
+        raise ConfigError(str(path), None, f"not a valid Zenoh configuration: {text}") from None
+
+
+def default_ground_station_id(pid: int | None = None) -> int:
+    """A ground-station sender id derived from the process id: ``256 + pid mod 65280``.
+
+    Distinct for concurrent processes on one host (each GCS process needs its own id, since
+    receivers order each sender's messages by epoch).
+    """
+    pid = os.getpid() if pid is None else pid
+    return 256 + pid % 65280
+
+
+# --------------------------------------------------------------------------------------------
+# Received messages and counters
+
+
+@dataclass(frozen=True, slots=True)
+class Received(Generic[BodyT]):
+    """A validated message as a handler receives it.
+
+    Parameters
+    ----------
+    envelope
+        The decoded header and body.
+    key
+        The Zenoh key it arrived on.
+    received_s
+        When it was received, by the session's clock (s).
+    """
+
+    envelope: Envelope
+    key: str
+    received_s: float
+
+    @property
+    def header(self) -> Header:
+        """The message header (sender id, epoch, sequence, sender's mission time)."""
+        return self.envelope.header
+
+    @property
+    def body(self) -> BodyT:
+        """The message body."""
+        return self.envelope.body  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class TransportCounters:
+    """What a session received: accepted messages and drops by reason.
+
+    Every data sample, command query and command reply the session receives increments
+    exactly one of ``accepted`` or a drop counter (the :class:`~tcpf_gcs.wire.DropReason`
+    of the same name).
+    """
+
+    accepted: int = 0
+    malformed: int = 0
+    wrong_version: int = 0
+    unknown_type: int = 0
+    wrong_fleet: int = 0
+    spoofed_sender: int = 0
+    replayed: int = 0
+    foreign_key: int = 0
+    handler_errors: int = 0
+    """Accepted messages whose handler raised (the exception is logged once per handler)."""
+    last_drop: str = ""
+    """Explanation of the most recent drop (empty if none)."""
+
+    @property
+    def dropped(self) -> int:
+        """Total of the drop counters."""
+        return sum(getattr(self, r.value) for r in DropReason)
+
+
+CommandHandler = Callable[[Received[Command]], "Reply | Future[Reply]"]
+"""Serves one command: return a :class:`Reply`, or a Future completed with one later."""
+
+_QOS: dict[type, dict[str, Any]] = {
+    Coord: {"priority": zenoh.Priority.DATA_HIGH, "express": True},
+    Telemetry: {"priority": zenoh.Priority.DATA},
+    MavlinkFrame: {"priority": zenoh.Priority.DATA, "express": True},
+    Event: {"priority": zenoh.Priority.DATA_LOW},
+}
+
+
+class _Stream:
+    """Sequence counter of one ``(sender id, message type)`` stream this process sends."""
+
+    __slots__ = ("lock", "seq")
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.seq = 0
+
+
+# --------------------------------------------------------------------------------------------
+# The session
+
+
+class FleetSession:
+    """A process's Zenoh session for one fleet (one per process; co-hosted agents share it).
+
+    Parameters
+    ----------
+    fleet
+        Fleet name (one key segment, see :func:`tcpf_gcs.wire.check_fleet_name`).
+    settings
+        Zenoh configuration.
+    clock
+        Monotonic clock (s) stamping received messages and bounding waits.
+    epoch
+        This process's epoch (UTC ns); default: the wall clock now. A restarted process must
+        use a larger epoch than its predecessor for receivers to accept it.
+    ground_station_id
+        Sender id (256..65535) this session uses for commands and mission-wide messages;
+        default :func:`default_ground_station_id`.
+    receive
+        Key expressions, relative to ``tcpf/<fleet>/``, of the data subscriber(s): default
+        ``("**",)``, the one wildcard subscriber. An agent that needs only γ may pass
+        ``("*/coord",)``; ``()`` subscribes to nothing.
+
+    Raises
+    ------
+    TransportError
+        If Zenoh cannot open the session (e.g. no router at a client's endpoint, a port in
+        use, authentication refused).
+    ConfigError
+        If the settings' JSON5 file is unusable.
+    """
+
+    def __init__(
+        self,
+        fleet: str,
+        settings: ZenohSettings,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        epoch: int | None = None,
+        ground_station_id: int | None = None,
+        receive: Iterable[str] = ("**",),
+    ) -> None:
+        self.fleet = check_fleet_name(fleet)
+        self.settings = settings
+        self._prefix = fleet_prefix(fleet)
+        self._tag = fleet_tag(fleet)
+        self._clock = clock
+        self._epoch = time.time_ns() if epoch is None else int(epoch)
+        if not 0 <= self._epoch <= 0xFFFF_FFFF_FFFF_FFFF:
+            raise ValueError(f"epoch must fit in 64 bits, got {epoch!r}")
+        gsid = default_ground_station_id() if ground_station_id is None else ground_station_id
+        if not is_ground_station_id(gsid):
+            raise ValueError(f"ground_station_id must be in 256..65535, got {gsid!r}")
+        self.ground_station_id = gsid
+        patterns = tuple(receive)
+
+        self._closed = False
+        self._lock = threading.Lock()  # receive state: guard, counters, handlers
+        self._send_lock = threading.Lock()  # publisher cache, streams, tokens, queryables
+        self._guard = ReplayGuard()
+        self._counts = dict.fromkeys([r.value for r in DropReason], 0)
+        self._accepted = 0
+        self._handler_errors = 0
+        self._last_drop = ""
+        self._handlers: dict[type, tuple[Callable[[Received[Any]], None], ...]] = {}
+        self._failed_handlers: set[int] = set()
+        self._streams: dict[tuple[int, int], _Stream] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keys: dict[tuple[Any, ...], str] = {}
+        self._tokens: dict[int, zenoh.LivelinessToken] = {}
+        self._queryables: dict[int, zenoh.Queryable[None]] = {}
+        self._alive: set[int] = set()
+        self._alive_cond = threading.Condition(threading.Lock())
+        self._join_cbs: list[Callable[[int], None]] = []
+        self._leave_cbs: list[Callable[[int], None]] = []
+
+        config = settings.zenoh_config()
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise TransportError(
+                f"cannot open the Zenoh session of fleet {fleet!r} ({settings.describe()}): "
+                f"{str(exc).split(' at /', 1)[0]}"
+            ) from None
+        try:
+            self._liveliness_sub = self._session.liveliness().declare_subscriber(
+                f"{self._prefix}/*/alive", self._on_token, history=True
+            )
+            self._subscribers = [
+                self._session.declare_subscriber(
+                    zenoh.KeyExpr(f"{self._prefix}/{p}"), self._on_sample
+                )
+                for p in patterns
+            ]
+        except Exception:
+            self._session.close()
+            raise
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    @property
+    def epoch(self) -> int:
+        """This process's current epoch (UTC ns)."""
+        return self._epoch
+
+    @property
+    def zenoh_id(self) -> str:
+        """The Zenoh id of the session."""
+        return str(self._session.zid())
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` was called."""
+        return self._closed
+
+    def close(self) -> None:
+        """Withdraw tokens and queryables, undeclare everything and close the session.
+
+        Idempotent. Zenoh's callback threads end with the session.
+        """
+        with self._send_lock:
+            if self._closed:
+                return
+            self._closed = True
+            entities: list[Any] = [*self._tokens.values(), *self._queryables.values()]
+            entities += [*self._publishers.values(), *self._subscribers, self._liveliness_sub]
+            self._tokens.clear()
+            self._queryables.clear()
+            self._publishers.clear()
+        for entity in entities:
+            with contextlib.suppress(zenoh.ZError):  # already gone with a closing session
+                entity.undeclare()
+        self._session.close()
+        with self._alive_cond:
+            self._alive_cond.notify_all()
+
+    def __enter__(self) -> FleetSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise TransportError(f"the session of fleet {self.fleet!r} is closed")
+
+    # -- sending ------------------------------------------------------------------------------
+
+    def _header(self, sender_id: int, msg_type: int, mission_time_s: float) -> Header:
+        """Next header of stream ``(sender_id, msg_type)``; the caller holds the stream lock."""
+        stream = self._stream(sender_id, msg_type)
+        seq = stream.seq
+        if seq > _U32:  # 2**32 messages in one stream: move the whole process to a new epoch
+            with self._send_lock:
+                self._epoch += 1
+            seq = 0
+        stream.seq = seq + 1
+        return Header(self._tag, sender_id, self._epoch, seq, mission_time_s)
+
+    def _stream(self, sender_id: int, msg_type: int) -> _Stream:
+        stream = self._streams.get((sender_id, msg_type))
+        if stream is None:
+            with self._send_lock:
+                stream = self._streams.setdefault((sender_id, msg_type), _Stream())
+        return stream
+
+    def _publisher(self, key: str, kind: type) -> zenoh.Publisher:
+        pub = self._publishers.get(key)
+        if pub is None:
+            with self._send_lock:
+                self._check_open()
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self._session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.DROP, **_QOS[kind]
+                    )
+                    self._publishers[key] = pub
+        return pub
+
+    def publish(self, sender_id: int, body: Body, *, mission_time_s: float = math.nan) -> None:
+        """Publish ``body`` as sender ``sender_id`` on its key (see :func:`wire.data_key`).
+
+        Parameters
+        ----------
+        sender_id
+            A vehicle id this process speaks for, or this session's ground-station id (for
+            uplink MAVLink and mission-wide events).
+        body
+            A :class:`Coord`, :class:`Telemetry`, :class:`MavlinkFrame` or :class:`Event`.
+        mission_time_s
+            The sender's mission time now (s); NaN before the mission starts.
+
+        Raises
+        ------
+        ValueError
+            If this sender may not publish this body (see :func:`tcpf_gcs.wire.data_key`).
+        TransportError
+            If the session is closed.
+        """
+        kind = type(body)
+        cache = (
+            (sender_id, kind, body.vehicle_id, body.direction)
+            if kind is MavlinkFrame
+            else (sender_id, kind)
+        )
+        key = self._keys.get(cache)
+        if key is None:
+            if is_ground_station_id(sender_id) and sender_id != self.ground_station_id:
+                raise ValueError(
+                    f"this session speaks as ground station {self.ground_station_id}, "
+                    f"not {sender_id}"
+                )
+            key = data_key(self.fleet, sender_id, body)
+            self._keys[cache] = key
+        pub = self._publisher(key, kind)
+        stream = self._stream(sender_id, body.MSG_TYPE)
+        with stream.lock:  # sequence order = publication order
+            payload = encode(self._header(sender_id, body.MSG_TYPE, mission_time_s), body)
+            try:
+                pub.put(payload)
+            except zenoh.ZError as exc:
+                self._check_open()
+                raise TransportError(f"cannot publish on {key}: {exc}") from None
+
+    def publish_coord(
+        self, vehicle_id: int, gamma: float, gamma_dot: float, mission_time_s: float
+    ) -> None:
+        """Shorthand for ``publish(vehicle_id, Coord(gamma, gamma_dot), ...)``."""
+        self.publish(vehicle_id, Coord(gamma, gamma_dot), mission_time_s=mission_time_s)
+
+    def publish_mavlink(self, sender_id: int, vehicle_id: int, data: bytes) -> None:
+        """Forward raw MAVLink bytes: downlink if ``sender_id`` is the vehicle, else uplink."""
+        direction = Direction.DOWN if sender_id == vehicle_id else Direction.UP
+        self.publish(sender_id, MavlinkFrame(vehicle_id, direction, bytes(data)))
+
+    # -- receiving ----------------------------------------------------------------------------
+
+    def on(self, kind: type[BodyT], handler: Callable[[Received[BodyT]], None]) -> None:
+        """Call ``handler(received)`` for every accepted message of type ``kind``.
+
+        Called from a Zenoh thread (see the module docstring): keep it short. Exceptions are
+        caught, counted in ``handler_errors`` and logged once per handler.
+        """
+        if kind not in (Coord, Telemetry, MavlinkFrame, Event):
+            raise ValueError(f"{kind!r} is not a published message type")
+        with self._lock:
+            self._handlers[kind] = (*self._handlers.get(kind, ()), handler)
+
+    def off(self, kind: type[BodyT], handler: Callable[[Received[BodyT]], None]) -> None:
+        """Stop calling ``handler`` for ``kind`` (no error if it was not registered)."""
+        with self._lock:
+            self._handlers[kind] = tuple(h for h in self._handlers.get(kind, ()) if h != handler)
+
+    def counters(self) -> TransportCounters:
+        """A snapshot of the receive counters."""
+        with self._lock:
+            return TransportCounters(
+                accepted=self._accepted,
+                handler_errors=self._handler_errors,
+                last_drop=self._last_drop,
+                **self._counts,
+            )
+
+    def _drop(self, reason: DropReason, detail: str) -> None:
+        with self._lock:
+            self._counts[reason.value] += 1
+            self._last_drop = f"{reason.value}: {detail}"
+
+    def _validate(self, payload: bytes, where: str) -> tuple[Envelope | None, str]:
+        """Decode and check the fleet tag: ``(envelope, "")``, or count and ``(None, why)``."""
+        try:
+            env = decode(payload)
+        except WireError as exc:
+            if isinstance(exc, UnsupportedVersionError):
+                reason = DropReason.WRONG_VERSION
+            elif isinstance(exc, UnknownTypeError):
+                reason = DropReason.UNKNOWN_TYPE
+            else:
+                reason = DropReason.MALFORMED
+            self._drop(reason, f"{where}: {exc}")
+            return None, str(exc)
+        if env.header.fleet_tag != self._tag:
+            why = (
+                f"fleet tag {env.header.fleet_tag:#010x}, this fleet's ({self.fleet!r}) is "
+                f"{self._tag:#010x}"
+            )
+            self._drop(DropReason.WRONG_FLEET, f"{where}: {why}")
+            return None, why
+        return env, ""
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._closed:
+            return
+        now = self._clock()
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT:
+            self._drop(DropReason.FOREIGN_KEY, f"{key}: a DELETE sample")
+            return
+        route = parse_data_key(self._prefix, key)
+        if route is None:
+            self._drop(DropReason.FOREIGN_KEY, f"{key}: not a tcpf data key")
+            return
+        env, _ = self._validate(sample.payload.to_bytes(), key)
+        if env is None:
+            return
+        problem = route_problem(route[0], route[1], env.header, env.body)
+        if problem is not None:
+            self._drop(problem[0], f"{key}: {problem[1]}")
+            return
+        kind = type(env.body)
+        with self._lock:
+            why = self._guard.admit(env.body.MSG_TYPE, env.header)
+            if why is not None:
+                self._counts[DropReason.REPLAYED.value] += 1
+                self._last_drop = f"replayed: {key}: {why}"
+                return
+            self._accepted += 1
+            handlers = self._handlers.get(kind, ())
+        if handlers:
+            rx = Received(env, key, now)
+            for handler in handlers:
+                try:
+                    handler(rx)
+                except Exception:
+                    self._handler_failed(handler, key)
+
+    def _handler_failed(self, handler: Callable[..., Any], key: str) -> None:
+        with self._lock:
+            self._handler_errors += 1
+            first = id(handler) not in self._failed_handlers
+            self._failed_handlers.add(id(handler))
+        if first:
+            _log.exception("handler %r failed on a message from %s", handler, key)
+
+    # -- liveliness ---------------------------------------------------------------------------
+
+    def declare_alive(self, sender_id: int) -> None:
+        """Declare the liveliness token ``tcpf/<fleet>/<sender_id>/alive``.
+
+        One per co-hosted agent (and optionally one for a ground station); it disappears
+        when :meth:`undeclare_alive` or :meth:`close` is called, or when the process dies.
+        """
+        key = alive_key(self.fleet, sender_id)
+        with self._send_lock:
+            self._check_open()
+            if sender_id in self._tokens:
+                raise ValueError(f"sender {sender_id} is already declared alive by this session")
+            self._tokens[sender_id] = self._session.liveliness().declare_token(key)
+
+    def undeclare_alive(self, sender_id: int) -> None:
+        """Withdraw this session's token for ``sender_id``."""
+        with self._send_lock:
+            token = self._tokens.pop(sender_id, None)
+        if token is None:
+            raise ValueError(f"sender {sender_id} is not declared alive by this session")
+        token.undeclare()
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        if self._closed:
+            return
+        sender = parse_alive_key(self._prefix, str(sample.key_expr))
+        if sender is None:
+            self._drop(DropReason.FOREIGN_KEY, f"{sample.key_expr}: not a tcpf liveliness key")
+            return
+        joined = sample.kind == zenoh.SampleKind.PUT
+        with self._alive_cond:
+            changed = (sender not in self._alive) if joined else (sender in self._alive)
+            if joined:
+                self._alive.add(sender)
+            else:
+                self._alive.discard(sender)
+            callbacks = tuple(self._join_cbs if joined else self._leave_cbs)
+            self._alive_cond.notify_all()
+        if changed:
+            for cb in callbacks:
+                try:
+                    cb(sender)
+                except Exception:
+                    _log.exception("liveliness callback %r failed for sender %d", cb, sender)
+
+    def alive(self) -> frozenset[int]:
+        """Ids of the vehicles (1..255) whose token is currently seen."""
+        with self._alive_cond:
+            return frozenset(i for i in self._alive if is_vehicle_id(i))
+
+    def alive_ground_stations(self) -> frozenset[int]:
+        """Ids of the ground stations (256..65535) whose token is currently seen."""
+        with self._alive_cond:
+            return frozenset(i for i in self._alive if is_ground_station_id(i))
+
+    def on_join(self, callback: Callable[[int], None], *, current: bool = True) -> None:
+        """Call ``callback(sender_id)`` when a token appears (from a Zenoh thread).
+
+        With ``current``, it is called at once for every sender already alive, so that no
+        join is missed between :meth:`alive` and the registration.
+        """
+        with self._alive_cond:
+            self._join_cbs.append(callback)
+            present = sorted(self._alive) if current else []
+        for sender in present:
+            callback(sender)
+
+    def on_leave(self, callback: Callable[[int], None]) -> None:
+        """Call ``callback(sender_id)`` when a token disappears (from a Zenoh thread)."""
+        with self._alive_cond:
+            self._leave_cbs.append(callback)
+
+    def _wait_alive(self, predicate: Callable[[set[int]], bool], timeout_s: float) -> bool:
+        deadline = self._clock() + timeout_s
+        with self._alive_cond:
+            while not predicate(self._alive):
+                remaining = deadline - self._clock()
+                if remaining <= 0.0 or self._closed:
+                    return False
+                self._alive_cond.wait(min(remaining, 0.1))
+            return True
+
+    def wait_alive(self, sender_ids: Iterable[int], timeout_s: float) -> bool:
+        """Wait until every id of ``sender_ids`` is alive; False if ``timeout_s`` passes."""
+        wanted = set(sender_ids)
+        return self._wait_alive(lambda alive: wanted <= alive, timeout_s)
+
+    def wait_gone(self, sender_ids: Iterable[int], timeout_s: float) -> bool:
+        """Wait until no id of ``sender_ids`` is alive; False if ``timeout_s`` passes."""
+        gone = set(sender_ids)
+        return self._wait_alive(lambda alive: not (gone & alive), timeout_s)
+
+    def refresh_alive(self, timeout_s: float = 1.0) -> frozenset[int]:
+        """Ask the network which tokens exist now (a liveliness query); return alive vehicles.
+
+        The subscriber's view can lag just after the session opens; this query answers once
+        every router and peer has replied, and adds what it finds to the view.
+        """
+        self._check_open()
+        found: set[int] = set()
+        for reply in self._session.liveliness().get(f"{self._prefix}/*/alive", timeout=timeout_s):
+            if reply.ok is not None:
+                sender = parse_alive_key(self._prefix, str(reply.ok.key_expr))
+                if sender is not None:
+                    found.add(sender)
+        with self._alive_cond:
+            self._alive |= found
+            self._alive_cond.notify_all()
+        return self.alive()
+
+    # -- commands: serving --------------------------------------------------------------------
+
+    def serve_commands(self, vehicle_id: int, handler: CommandHandler) -> None:
+        """Answer commands for ``vehicle_id`` (queryable ``tcpf/<fleet>/<id>/cmd``).
+
+        ``handler(received)`` is called from a Zenoh thread with each valid command and
+        returns a :class:`Reply`, or a :class:`concurrent.futures.Future` that the agent's
+        loop completes with one (the reply is sent when it does). An exception, or a Future
+        that fails, becomes a FAILED reply with the error text; a request that cannot be
+        decoded or fails validation (fleet, sender, replay, wildcard key) gets BAD_REQUEST.
+        Every reply's message names the vehicle.
+        """
+        key = command_key(self.fleet, vehicle_id)
+        with self._send_lock:
+            self._check_open()
+            if vehicle_id in self._queryables:
+                raise ValueError(f"vehicle {vehicle_id} already serves commands in this session")
+            self._queryables[vehicle_id] = self._session.declare_queryable(
+                key, lambda query: self._on_query(vehicle_id, key, handler, query)
+            )
+
+    def _send_reply(self, vehicle_id: int, key: str, query: zenoh.Query, reply: Reply) -> None:
+        prefix = f"vehicle {vehicle_id}: "
+        if not reply.message.startswith(prefix):
+            reply = replace(reply, message=_clip(prefix + reply.message))
+        try:
+            stream = self._stream(vehicle_id, MsgType.REPLY)
+            with stream.lock:
+                header = self._header(vehicle_id, MsgType.REPLY, math.nan)
+                query.reply(key, encode(header, reply))
+        except zenoh.ZError as exc:
+            if not self._closed:
+                _log.warning("cannot reply to a command on %s: %s", key, exc)
+        finally:
+            query.drop()
+
+    def _on_query(
+        self, vehicle_id: int, key: str, handler: CommandHandler, query: zenoh.Query
+    ) -> None:
+        if self._closed:
+            query.drop()
+            return
+        now = self._clock()
+
+        def bad(reason: DropReason | None, text: str, code: Any = None) -> None:
+            if reason is not None:
+                self._drop(reason, f"{key}: {text}")
+            self._send_reply(vehicle_id, key, query, Reply(ReplyStatus.BAD_REQUEST, code, text))
+
+        if str(query.key_expr) != key:
+            bad(
+                DropReason.FOREIGN_KEY,
+                f"command query on {query.key_expr}: address one vehicle's key exactly",
+            )
+            return
+        payload = query.payload
+        if payload is None:
+            bad(DropReason.MALFORMED, "command query without a payload")
+            return
+        env, why = self._validate(payload.to_bytes(), key)
+        if env is None:
+            bad(None, f"invalid command: {why}")
+            return
+        header, cmd = env.header, env.body
+        if not isinstance(cmd, Command):
+            bad(DropReason.FOREIGN_KEY, f"{cmd.MSG_TYPE.name} message sent as a command")
+            return
+        if not is_ground_station_id(header.sender_id):
+            bad(
+                DropReason.SPOOFED_SENDER,
+                f"command from sender {header.sender_id}: only ground stations (256..65535) "
+                "may command",
+                cmd.code,
+            )
+            return
+        with self._lock:
+            why = self._guard.admit(MsgType.COMMAND, header)
+            if why is None:
+                self._accepted += 1
+        if why is not None:
+            bad(DropReason.REPLAYED, f"{cmd.describe()} rejected: {why}", cmd.code)
+            return
+        try:
+            result = handler(Received(env, key, now))
+        except Exception as exc:
+            self._send_reply(vehicle_id, key, query, _failed(cmd, exc))
+            return
+        if isinstance(result, Future):
+            result.add_done_callback(
+                lambda fut: self._send_reply(vehicle_id, key, query, _from_future(cmd, fut))
+            )
+            return
+        if not isinstance(result, Reply):
+            result = Reply(
+                ReplyStatus.FAILED,
+                cmd.code,
+                f"command handler returned {type(result).__name__}, expected a Reply",
+            )
+        self._send_reply(vehicle_id, key, query, result)
+
+    # -- commands: sending --------------------------------------------------------------------
+
+    def command(
+        self,
+        targets: Iterable[int],
+        cmd: Command,
+        *,
+        timeout_s: float = 2.0,
+        mission_time_s: float = math.nan,
+    ) -> dict[int, Reply]:
+        """Send ``cmd`` to every vehicle of ``targets`` at once; wait for the replies.
+
+        Returns ``{vehicle_id: Reply}`` for every target: the vehicle's reply; TIMEOUT if it
+        did not answer within ``timeout_s``; UNKNOWN_VEHICLE if no token of it is alive;
+        FAILED if its answer was invalid or several agents answered for it.
+        """
+        self._check_open()
+        ids = sorted(set(targets))
+        for v in ids:
+            if not is_vehicle_id(v):
+                raise ValueError(f"vehicle ids are 1..255, got {v!r}")
+        if not math.isfinite(timeout_s) or timeout_s <= 0.0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+        alive = self.alive()
+        if not set(ids) <= alive:
+            alive = self.refresh_alive(min(timeout_s, 1.0))
+        results: dict[int, Reply] = {}
+        pending: list[tuple[int, Any]] = []
+        gs = self.ground_station_id
+        for v in ids:
+            if v not in alive:
+                results[v] = Reply(
+                    ReplyStatus.UNKNOWN_VEHICLE,
+                    cmd.code,
+                    f"vehicle {v}: no agent of that vehicle is alive in fleet {self.fleet!r}",
+                )
+                continue
+            stream = self._stream(gs, MsgType.COMMAND)
+            with stream.lock:
+                payload = encode(self._header(gs, MsgType.COMMAND, mission_time_s), cmd)
+            handle = self._session.get(
+                command_key(self.fleet, v),
+                payload=payload,
+                timeout=timeout_s,
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            pending.append((v, handle))
+        for v, handle in pending:
+            results[v] = self._collect(v, cmd, list(handle), timeout_s)
+        return {v: results[v] for v in ids}
+
+    def command_all(self, cmd: Command, *, timeout_s: float = 2.0) -> dict[int, Reply]:
+        """:meth:`command` to every vehicle alive now (after :meth:`refresh_alive`)."""
+        return self.command(self.refresh_alive(min(timeout_s, 1.0)), cmd, timeout_s=timeout_s)
+
+    def _collect(
+        self, vehicle: int, cmd: Command, replies: list[zenoh.Reply], timeout_s: float
+    ) -> Reply:
+        answers: list[Reply] = []
+        errors: list[str] = []
+        key = command_key(self.fleet, vehicle)
+        for r in replies:
+            if r.ok is None:
+                errors.append(r.err.payload.to_bytes().decode("utf-8", "replace"))
+                continue
+            env, why = self._validate(r.ok.payload.to_bytes(), f"reply on {key}")
+            if env is None:
+                errors.append(f"invalid reply: {why}")
+            elif not isinstance(env.body, Reply):
+                self._drop(DropReason.FOREIGN_KEY, f"{key}: {env.body.MSG_TYPE.name} as a reply")
+                errors.append(f"a {env.body.MSG_TYPE.name} message instead of a reply")
+            elif env.header.sender_id != vehicle:
+                self._drop(
+                    DropReason.SPOOFED_SENDER,
+                    f"{key}: reply from sender {env.header.sender_id}",
+                )
+                errors.append(f"a reply from sender {env.header.sender_id}")
+            else:
+                with self._lock:
+                    self._accepted += 1
+                answers.append(env.body)
+        what = cmd.describe()
+        if len(answers) == 1:
+            return answers[0]
+        if len(answers) > 1:
+            detail = "; ".join(f"{a.status.name}: {a.message}" for a in answers)
+            return Reply(
+                ReplyStatus.FAILED,
+                cmd.code,
+                _clip(
+                    f"vehicle {vehicle}: {len(answers)} agents answered {what} "
+                    f"(is vehicle id {vehicle} configured twice?): {detail}"
+                ),
+            )
+        if any(e.strip().lower() == "timeout" for e in errors) or not errors:
+            return Reply(
+                ReplyStatus.TIMEOUT,
+                cmd.code,
+                f"vehicle {vehicle}: no answer to {what} within {timeout_s:g} s",
+            )
+        return Reply(
+            ReplyStatus.FAILED,
+            cmd.code,
+            _clip(f"vehicle {vehicle}: {what} failed: " + "; ".join(errors)),
+        )
+
+
+def _clip(text: str, limit: int = 3000) -> str:
+    raw = text.encode()
+    if len(raw) <= limit:
+        return text
+    return raw[:limit].decode("utf-8", "ignore") + " …"
+
+
+def _failed(cmd: Command, exc: BaseException) -> Reply:
+    return Reply(
+        ReplyStatus.FAILED,
+        cmd.code,
+        _clip(f"{cmd.describe()} failed: {type(exc).__name__}: {exc}"),
+    )
+
+
+def _from_future(cmd: Command, fut: Future[Reply]) -> Reply:
+    if fut.cancelled():
+        return Reply(ReplyStatus.FAILED, cmd.code, f"{cmd.describe()} was cancelled")
+    exc = fut.exception()
+    if exc is not None:
+        return _failed(cmd, exc)
+    result = fut.result()
+    if not isinstance(result, Reply):
+        return Reply(
+            ReplyStatus.FAILED,
+            cmd.code,
+            f"command handler completed with {type(result).__name__}, expected a Reply",
+        )
+    return result
