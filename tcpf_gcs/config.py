@@ -25,6 +25,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import itertools
 import textwrap
 import tomllib
 import types
@@ -172,7 +173,7 @@ def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def _convert(tp: Any, value: Any, source: str, key: str) -> Any:  # noqa: C901 - a type switch
+def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
     origin = get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in get_args(tp) if a is not type(None)]
@@ -207,9 +208,7 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:  # noqa: C901 -
     if origin is Literal:
         allowed = get_args(tp)
         if value not in allowed or isinstance(value, bool) != isinstance(allowed[0], bool):
-            raise ConfigError(
-                source, key, f"expected {_type_name(tp)}, got {_describe(value)}"
-            )
+            raise ConfigError(source, key, f"expected {_type_name(tp)}, got {_describe(value)}")
         return value
     if origin is tuple:
         args = get_args(tp)
@@ -247,9 +246,7 @@ def _convert_dataclass(cls: type, value: Any, source: str, key: str) -> Any:
     unknown = [k for k in value if k not in fields]
     if unknown:
         allowed = ", ".join(fields) or "(none)"
-        raise ConfigError(
-            source, _join(key, unknown[0]), f"unknown key; allowed here: {allowed}"
-        )
+        raise ConfigError(source, _join(key, unknown[0]), f"unknown key; allowed here: {allowed}")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name in value:
@@ -283,7 +280,7 @@ def field_docs(cls: type) -> dict[str, str]:
     assert isinstance(body, ast.ClassDef)
     docs: dict[str, str] = {}
     stmts = body.body
-    for prev, stmt in zip(stmts, stmts[1:], strict=False):
+    for prev, stmt in itertools.pairwise(stmts):
         if (
             isinstance(prev, ast.AnnAssign)
             and isinstance(prev.target, ast.Name)

@@ -121,8 +121,9 @@ def _free(port: int, kind: int, host: str) -> bool:
     return True
 
 
-def check_free(udp: Iterable[tuple[int, str]] = (), tcp: Iterable[tuple[int, str]] = (),
-               host: str = LOOPBACK) -> None:
+def check_free(
+    udp: Iterable[tuple[int, str]] = (), tcp: Iterable[tuple[int, str]] = (), host: str = LOOPBACK
+) -> None:
     """Raise :class:`PortInUseError` for the first port of ``udp``/``tcp`` already bound."""
     for port, purpose in udp:
         if not _free(port, socket.SOCK_DGRAM, host):
@@ -132,8 +133,9 @@ def check_free(udp: Iterable[tuple[int, str]] = (), tcp: Iterable[tuple[int, str
             raise PortInUseError(port, purpose, "tcp")
 
 
-def find_free_plan(n_vehicles: int, *, n_zenoh: int = 1, start: int = 1000, step: int = 300,
-                   tries: int = 60) -> PortPlan:
+def find_free_plan(
+    n_vehicles: int, *, n_zenoh: int = 1, start: int = 1000, step: int = 300, tries: int = 60
+) -> PortPlan:
     """A :class:`PortPlan` whose ports for ``n_vehicles`` vehicles are free on loopback.
 
     Offsets ``start, start + step, ...`` are tried in turn; used by tests and by launchers that

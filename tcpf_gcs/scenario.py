@@ -23,11 +23,12 @@ from typing import Any, Literal
 
 from sim_vehicles.params import QuadrotorParams, WindParams
 from tcpf_gcs.config import ConfigError, FieldError, load_toml, loads_toml, parse
+from tcpf_gcs.coordination import Gains, PaceProfile
 from tcpf_gcs.frames import Geodetic
 from tcpf_gcs.topology import Digraph, Schedule, Slot, digraph_from_edges
 
 __all__ = [
-        "Gains",
+    "Gains",
     "LinkEmulationConfig",
     "LinkOverride",
     "Mission",
@@ -74,26 +75,6 @@ class OriginConfig:
 
 
 @dataclass(frozen=True)
-class Gains:
-    """Gains of the coordination law γ̈ = −b(γ̇ − γ̇_d) − aΣ(γ_i − γ_j) + ᾱ."""
-
-    a: float
-    """Coupling gain a on Σ_j (γ_i − γ_j), 1/s²; 0 disables coordination."""
-    b: float
-    """Damping gain b on (γ̇_i − γ̇_d), 1/s; must be > 0."""
-    epsilon_m_s: float
-    """ε in ᾱ = ṗ_dᵀ e_PF / (‖ṗ_d‖ + ε), m/s; must be > 0."""
-
-    def __post_init__(self) -> None:
-        if not self.a >= 0.0:
-            raise FieldError("a", f"must be >= 0 (got {self.a})")
-        if not self.b > 0.0:
-            raise FieldError("b", f"must be > 0 (got {self.b})")
-        if not self.epsilon_m_s > 0.0:
-            raise FieldError("epsilon_m_s", f"must be > 0 (got {self.epsilon_m_s})")
-
-
-@dataclass(frozen=True)
 class PaceChange:
     """A change of the desired mission pace γ̇_d."""
 
@@ -132,6 +113,11 @@ class Mission:
     gamma_dot0: float = 1.0
     """Initial γ̇_i(0) of every vehicle (a vehicle may override it)."""
 
+    @property
+    def pace_profile(self) -> PaceProfile:
+        """γ̇_d(t) as a :class:`~tcpf_gcs.coordination.PaceProfile`."""
+        return PaceProfile.from_changes([(p.at_s, p.rate, p.ramp_s) for p in self.pace])
+
     def __post_init__(self) -> None:
         if not _FLEET_NAME.match(self.fleet):
             raise FieldError(
@@ -142,7 +128,9 @@ class Mission:
         if not self.pace:
             raise FieldError("pace", "needs at least one entry (at_s = 0)")
         if self.pace[0].at_s != 0.0:
-            raise FieldError("pace[0].at_s", f"the first pace entry must be at 0 s (got {self.pace[0].at_s})")
+            raise FieldError(
+                "pace[0].at_s", f"the first pace entry must be at 0 s (got {self.pace[0].at_s})"
+            )
         for k in range(1, len(self.pace)):
             prev = self.pace[k - 1]
             if self.pace[k].at_s < prev.at_s + prev.ramp_s:
@@ -258,7 +246,8 @@ class NetworkConfig:
         for k, s in enumerate(self.slots):
             if s.graph is not None and s.graph not in self.graphs:
                 raise FieldError(
-                    f"slots[{k}].graph", f"unknown graph {s.graph!r}; defined: {sorted(self.graphs)}"
+                    f"slots[{k}].graph",
+                    f"unknown graph {s.graph!r}; defined: {sorted(self.graphs)}",
                 )
         if self.tail is not None and self.tail not in self.graphs:
             raise FieldError("tail", f"unknown graph {self.tail!r}; defined: {sorted(self.graphs)}")
@@ -266,7 +255,8 @@ class NetworkConfig:
     def build_schedule(self, vehicle_ids: tuple[int, ...]) -> Schedule:
         """The :class:`~tcpf_gcs.topology.Schedule` of this section (raises FieldError)."""
         named: dict[str, Digraph] = {
-            name: digraph_from_edges(edges, f"graphs.{name}", name) for name, edges in self.graphs.items()
+            name: digraph_from_edges(edges, f"graphs.{name}", name)
+            for name, edges in self.graphs.items()
         }
         slots = []
         for k, s in enumerate(self.slots):
@@ -286,7 +276,9 @@ class NetworkConfig:
             # Name the graph table where the bad edge was written, when it came from one.
             m = re.match(r"slots\[(\d+)\]\.edges", exc.field)
             if m and self.slots[int(m.group(1))].graph is not None:
-                raise FieldError(f"graphs.{self.slots[int(m.group(1))].graph}", exc.problem) from exc
+                raise FieldError(
+                    f"graphs.{self.slots[int(m.group(1))].graph}", exc.problem
+                ) from exc
             if exc.field.startswith("tail") and self.tail is not None:
                 raise FieldError(f"graphs.{self.tail}", exc.problem) from exc
             if exc.field.startswith("tail"):
@@ -463,7 +455,9 @@ def _build(raw: dict[str, Any], source: str, text: str) -> Scenario:
     for k, tr in enumerate(f.trajectories):
         if tr.vehicle not in ids:
             raise ConfigError(
-                source, f"trajectories[{k}].vehicle", f"unknown vehicle {tr.vehicle}; vehicles: {ids}"
+                source,
+                f"trajectories[{k}].vehicle",
+                f"unknown vehicle {tr.vehicle}; vehicles: {ids}",
             )
         if tr.vehicle in seen:
             raise ConfigError(

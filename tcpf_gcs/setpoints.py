@@ -13,10 +13,10 @@ import math
 from dataclasses import dataclass
 
 __all__ = [
-    "AttitudeTarget",
-    "PositionTarget",
     "AttitudeMask",
+    "AttitudeTarget",
     "PositionMask",
+    "PositionTarget",
 ]
 
 Vec3 = tuple[float, float, float]

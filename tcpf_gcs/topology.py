@@ -142,7 +142,9 @@ class Schedule:
         built = []
         for k, (edges, duration) in enumerate(slots):
             name = names[k] if names else ""
-            built.append(Slot(digraph_from_edges(edges, f"slots[{k}].edges", name), _exact(duration)))
+            built.append(
+                Slot(digraph_from_edges(edges, f"slots[{k}].edges", name), _exact(duration))
+            )
         tail_g = digraph_from_edges(tail, "tail", "tail") if tail is not None else None
         return cls(tuple(vehicle_ids), tuple(built), periodic, tail_g)
 
@@ -264,10 +266,7 @@ class Schedule:
         """∫_{t0}^{t0+T} L(τ) dτ; with ``exact=True`` an object array of Fractions."""
         w = self.edge_integrals(t0_s, window_s)
         n = self.n
-        if exact:
-            L = np.full((n, n), Fraction(0), dtype=object)
-        else:
-            L = np.zeros((n, n))
+        L = np.full((n, n), Fraction(0), dtype=object) if exact else np.zeros((n, n))
         for (i, j), v in w.items():
             a, b = self.index[i], self.index[j]
             val = v if exact else float(v)

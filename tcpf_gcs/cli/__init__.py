@@ -21,7 +21,7 @@ EXIT_FAIL = 1
 EXIT_BAD_INPUT = 2
 
 # Sub-command modules, in help order. A module missing here is not a command.
-_COMMANDS = ("topology",)
+_COMMANDS = ("topology", "plan")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,6 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return EXIT_OK
 
 
 if __name__ == "__main__":
