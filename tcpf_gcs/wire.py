@@ -793,7 +793,7 @@ class Envelope:
 _HEADER = struct.Struct("<2sBBIQIHHd")
 _COORD = struct.Struct("<2sBBIQIHHddd")  # header + gamma, gamma_dot in one pack
 _COORD_BODY = struct.Struct("<dd")
-_TELEM_FIXED = struct.Struct("<BBBBB3xIf3d3ddddd")
+_TELEM_FIXED = struct.Struct("<BBBBB3sIf3d3ddddd")
 _LINK = struct.Struct("<BIIII")
 _MAV_FIXED = struct.Struct("<BB")
 _CMD_CODE = struct.Struct("<B")
@@ -845,6 +845,7 @@ def _enc_telemetry(h: Header, b: Telemetry) -> bytes:
             b.landed_state,
             len(b.neighbours_used),
             len(b.links),
+            b"\0\0\0",
             b.custom_mode,
             b.battery_pct,
             *b.position_enu_m,
@@ -951,6 +952,7 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
         landed,
         n_used,
         n_links,
+        reserved,
         custom_mode,
         battery,
         pe,
@@ -966,6 +968,8 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
     ) = _TELEM_FIXED.unpack_from(payload, off)
     if armed > 1:
         raise BadFieldError("Telemetry.armed", f"must be 0 or 1, got {armed}")
+    if reserved != b"\0\0\0":
+        raise BadFieldError("Telemetry.reserved", f"bytes 5-7 must be 0, got {reserved!r}")
     off += _TELEM_FIXED.size
     end = off + n_links * _LINK.size + n_used
     _need(payload, 0, end, f"Telemetry with {n_links} links and {n_used} neighbour ids")
@@ -1085,8 +1089,12 @@ def decode(payload: bytes) -> Envelope:
 class ReplayGuard:
     """Accept each sender stream's messages once, in order; allow sender restarts.
 
-    A *stream* is ``(sender_id, message type)``. For each stream the guard remembers the last
-    accepted ``(epoch, seq)``; a message is accepted iff
+    A *stream* is ``(sender_id, message type, channel)``, where the channel is the vehicle id
+    in the key the message arrived on (the target vehicle of a command; 0 for mission-wide
+    keys). Keying by channel keeps streams that Zenoh delivers on different threads (one per
+    subscriber or queryable, e.g. two co-hosted vehicles' command queryables) independent.
+    For each stream the guard remembers the last accepted ``(epoch, seq)``; a message is
+    accepted iff
 
     * the stream is new, or
     * its epoch is larger than the stream's (the sender restarted: the stream restarts at
@@ -1095,6 +1103,8 @@ class ReplayGuard:
 
     Everything else is rejected: equal or smaller sequence numbers in the same epoch
     (duplicates, reordering, replays) and older epochs (replays of a previous process).
+    Equivalently: the accepted ``(epoch, seq)`` of a stream increase strictly in
+    lexicographic order.
 
     Not thread-safe: the caller serialises :meth:`admit`.
     """
@@ -1102,11 +1112,11 @@ class ReplayGuard:
     __slots__ = ("_last",)
 
     def __init__(self) -> None:
-        self._last: dict[tuple[int, int], tuple[int, int]] = {}
+        self._last: dict[tuple[int, int, int], tuple[int, int]] = {}
 
-    def admit(self, msg_type: int, header: Header) -> str | None:
+    def admit(self, msg_type: int, header: Header, channel: int = 0) -> str | None:
         """Record and accept ``header`` (return None), or return why it is rejected."""
-        stream = (header.sender_id, msg_type)
+        stream = (header.sender_id, msg_type, channel)
         last = self._last.get(stream)
         if last is not None:
             epoch, seq = last

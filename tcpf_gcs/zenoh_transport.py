@@ -648,6 +648,8 @@ class FleetSession:
         TransportError
             If the session is closed.
         """
+        if self._closed:
+            raise TransportError(f"the session of fleet {self.fleet!r} is closed")
         kind = type(body)
         cache = (
             (sender_id, kind, body.vehicle_id, body.direction)
@@ -760,7 +762,7 @@ class FleetSession:
             return
         kind = type(env.body)
         with self._lock:
-            why = self._guard.admit(env.body.MSG_TYPE, env.header)
+            why = self._guard.admit(env.body.MSG_TYPE, env.header, route[0] or 0)
             if why is not None:
                 self._counts[DropReason.REPLAYED.value] += 1
                 self._last_drop = f"replayed: {key}: {why}"
@@ -905,6 +907,9 @@ class FleetSession:
         that fails, becomes a FAILED reply with the error text; a request that cannot be
         decoded or fails validation (fleet, sender, replay, wildcard key) gets BAD_REQUEST.
         Every reply's message names the vehicle.
+
+        Call it before :meth:`declare_alive` for the same vehicle: a ground station may
+        command a vehicle as soon as it sees its token.
         """
         key = command_key(self.fleet, vehicle_id)
         with self._send_lock:
@@ -970,7 +975,7 @@ class FleetSession:
             )
             return
         with self._lock:
-            why = self._guard.admit(MsgType.COMMAND, header)
+            why = self._guard.admit(MsgType.COMMAND, header, vehicle_id)
             if why is None:
                 self._accepted += 1
         if why is not None:
@@ -1032,15 +1037,15 @@ class FleetSession:
                 )
                 continue
             stream = self._stream(gs, MsgType.COMMAND)
-            with stream.lock:
+            with stream.lock:  # sequence order = sending order, also across threads
                 payload = encode(self._header(gs, MsgType.COMMAND, mission_time_s), cmd)
-            handle = self._session.get(
-                command_key(self.fleet, v),
-                payload=payload,
-                timeout=timeout_s,
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-            )
+                handle = self._session.get(
+                    command_key(self.fleet, v),
+                    payload=payload,
+                    timeout=timeout_s,
+                    target=zenoh.QueryTarget.ALL,
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                )
             pending.append((v, handle))
         for v, handle in pending:
             results[v] = self._collect(v, cmd, list(handle), timeout_s)
@@ -1089,11 +1094,18 @@ class FleetSession:
                     f"(is vehicle id {vehicle} configured twice?): {detail}"
                 ),
             )
-        if any(e.strip().lower() == "timeout" for e in errors) or not errors:
+        if any(e.strip().lower() == "timeout" for e in errors):
             return Reply(
                 ReplyStatus.TIMEOUT,
                 cmd.code,
                 f"vehicle {vehicle}: no answer to {what} within {timeout_s:g} s",
+            )
+        if not errors:
+            return Reply(
+                ReplyStatus.TIMEOUT,
+                cmd.code,
+                f"vehicle {vehicle}: no command server answered {what} (its agent is alive "
+                "but serves no commands)",
             )
         return Reply(
             ReplyStatus.FAILED,
