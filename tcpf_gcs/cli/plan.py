@@ -140,7 +140,9 @@ def print_summary(result: Plan, elapsed_s: float, out: TextIO) -> None:
         f"d_safe = {spec.d_safe_m:g} m (certified bounds, ≤ / ≥)",
         file=out,
     )
-    print(f"{'vehicle':>7}  {'length m':>9}  {'max speed m/s':>13}  {'max accel m/s²':>14}", file=out)
+    print(
+        f"{'vehicle':>7}  {'length m':>9}  {'max speed m/s':>13}  {'max accel m/s²':>14}", file=out
+    )
     for v in cert.vehicles:
         print(
             f"{v.vehicle_id:>7}  {v.length_m:>9.2f}  {v.speed.upper:>13.3f}  "

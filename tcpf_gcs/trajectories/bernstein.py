@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "Enclosure",
     "basis",
+    "basis_rows",
     "binomials",
     "derivative",
     "derivative_matrix",
@@ -77,8 +78,11 @@ def binomials(n: int) -> FloatArray:
     return _binomials(n)
 
 
-def _basis_rows(n: int, flat: FloatArray) -> FloatArray:
-    """Basis of degree ``n`` at the 1-D parameters ``flat``, shape ``(n + 1, m)`` (row k = B_k)."""
+def basis_rows(n: int, flat: FloatArray) -> FloatArray:
+    """Basis of degree ``n`` at the 1-D parameters ``flat``, shape ``(n + 1, m)`` (row k = B_k).
+
+    The transposed layout of :func:`basis`, which is the fast one for ``coeffsᵀ @ rows``.
+    """
     m = flat.shape[0]
     rows = np.empty((n + 1, m))
     co_rows = np.empty((n + 1, m))
@@ -109,7 +113,7 @@ def basis(n: int, s: ArrayLike) -> FloatArray:
         Shape ``s.shape + (n + 1,)``: ``B[..., k] = C(n, k) s^k (1 − s)^(n − k)``.
     """
     s_arr = np.asarray(s, dtype=np.float64)
-    rows = _basis_rows(n, s_arr.reshape(-1))
+    rows = basis_rows(n, s_arr.reshape(-1))
     return rows.T.reshape((*s_arr.shape, n + 1))
 
 
@@ -121,7 +125,7 @@ def evaluate(coeffs: ArrayLike, s: ArrayLike) -> FloatArray:
     c = np.asarray(coeffs, dtype=np.float64)
     s_arr = np.asarray(s, dtype=np.float64)
     n = c.shape[0] - 1
-    rows = _basis_rows(n, s_arr.reshape(-1))  # (n + 1, m)
+    rows = basis_rows(n, s_arr.reshape(-1))  # (n + 1, m)
     values = c.reshape(n + 1, -1).T @ rows  # (components, m)
     return values.T.reshape(s_arr.shape + c.shape[1:])
 
@@ -488,6 +492,8 @@ def _branch_and_bound(
         intervals += active.shape[0]
 
     lower = min(lower, best) - margin_unit * (depth + 2) - rounding
+    # the coefficients themselves bound f with no arithmetic: never report a looser bound
+    lower = max(lower, float(c.min()) - rounding)
     upper = best
     t_s = t0 + best_s * (t1 - t0)
     if sqrt:

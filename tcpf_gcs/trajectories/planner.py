@@ -719,7 +719,8 @@ def plan(spec: PlanSpec) -> Plan:
         raise InfeasiblePlanError(
             worst.constraint,
             worst.vehicles,
-            f"{worst.detail}; no certified plan after {rounds} rounds (SLSQP: {message})",
+            f"{worst.detail}; no certified plan after {rounds} round{'s' * (rounds != 1)} "
+            f"(SLSQP: {message})",
         )
     report = SolverReport(
         rounds=rounds,

@@ -210,7 +210,17 @@ class FleetTrajectories:
         ``{vehicle_id: Trajectory}``; rows follow the mapping's order.
     """
 
-    __slots__ = ("_binom", "_degree", "_ids", "_idx", "_idx_rev", "_stacked", "_t_f", "_trajs")
+    __slots__ = (
+        "_binom",
+        "_degree",
+        "_ids",
+        "_idx",
+        "_idx_rev",
+        "_positions_t",
+        "_stacked",
+        "_t_f",
+        "_trajs",
+    )
 
     def __init__(self, trajectories: Mapping[int, Trajectory]) -> None:
         if not trajectories:
@@ -224,6 +234,9 @@ class FleetTrajectories:
         n = max(tr.degree for tr in self._trajs)
         self._degree = n
         self._stacked = np.stack([_stacked_derivatives(tr.curve, n) for tr in self._trajs])
+        self._positions_t = np.ascontiguousarray(
+            self._stacked[:, :, 0:3].transpose(0, 2, 1).reshape(-1, n + 1)
+        )
         self._binom = bernstein.binomials(n)
         self._idx = np.arange(n + 1, dtype=np.float64)
         self._idx_rev = self._idx[::-1].copy()
@@ -280,9 +293,6 @@ class FleetTrajectories:
         """
         t = np.asarray(t_d, dtype=np.float64)
         s = np.minimum(np.maximum(t * (1.0 / self._t_f), 0.0), 1.0)
-        b = bernstein.basis(self._degree, s)  # t.shape + (N+1,)
-        pos = self._stacked[:, :, 0:3]  # (n, N+1, 3)
-        flat = b.reshape(-1, self._degree + 1) @ pos.transpose(1, 0, 2).reshape(
-            self._degree + 1, -1
-        )
-        return flat.reshape((*t.shape, len(self._ids), 3))
+        rows = bernstein.basis_rows(self._degree, s.reshape(-1))  # (N+1, k)
+        pos = self._positions_t  # (n·3, N+1)
+        return (pos @ rows).T.reshape((*t.shape, len(self._ids), 3))

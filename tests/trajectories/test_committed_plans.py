@@ -1,0 +1,65 @@
+"""The committed scenarios carry certified trajectories that their specs regenerate exactly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tcpf_gcs.scenario import load_scenario
+from tcpf_gcs.trajectories import FleetTrajectories, certify_plan, load_spec, plan
+from tcpf_gcs.trajectories.scenario_block import BEGIN_MARKER, END_MARKER, render_block
+
+NAMES = ("paper_5quad", "scale_10", "scale_20")
+
+
+def committed_block(text: str) -> str:
+    start = text.index(BEGIN_MARKER)
+    end = text.index(END_MARKER) + len(END_MARKER) + 1
+    return text[start:end]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_committed_trajectories_are_certified(name: str) -> None:
+    spec = load_spec(f"scenarios/{name}.plan.toml")
+    sc = load_scenario(f"scenarios/{name}.toml")
+    assert sc.has_trajectories
+    assert sc.mission.t_f_s == spec.t_f_s
+    assert set(sc.vehicle_ids) == set(spec.vehicle_ids)
+    fleet = FleetTrajectories.from_scenario_configs(sc.trajectories, sc.mission.t_f_s)
+    for v in spec.vehicles:
+        tr = fleet[v.id]
+        np.testing.assert_array_equal(tr.position(0.0), v.start_enu_m)
+        np.testing.assert_array_equal(tr.position(spec.t_f_s), v.end_enu_m)
+    cert = certify_plan(spec, {vid: fleet[vid].curve for vid in fleet.vehicle_ids})
+    assert cert.ok, cert.violations()[:1]
+
+
+def test_scale_scenarios_use_the_directed_ring() -> None:
+    for n in (10, 20):
+        sc = load_scenario(f"scenarios/scale_{n}.toml")
+        assert sc.vehicle_ids == tuple(range(1, n + 1))
+        assert sc.mission.fleet == f"scale{n}"
+        assert [(p.at_s, p.rate) for p in sc.mission.pace] == [(0.0, 1.0)]
+        assert all(v.initial_offset_enu_m == (0.0, 0.0, 0.0) for v in sc.vehicles)
+        for k, slot in enumerate(sc.network.slots):
+            assert slot.edges == (((k + 1) % n + 1, k + 1),)
+            assert float(slot.duration_s) == 0.03
+        assert float(sc.network.T_s) == pytest.approx(0.03 * n)
+
+
+@pytest.mark.parametrize(
+    "name", ["paper_5quad", "scale_10", pytest.param("scale_20", marks=pytest.mark.slow)]
+)
+def test_committed_block_is_what_the_spec_plans(name: str) -> None:
+    """Re-planning reproduces the committed curves (to 1 mm: another machine's BLAS may round
+    differently; on one machine the output is bit-for-bit deterministic, see test_planner)."""
+    spec_path = Path(f"scenarios/{name}.plan.toml")
+    sc = load_scenario(f"scenarios/{name}.toml")
+    fresh = plan(load_spec(spec_path))
+    for pv in fresh.vehicles:
+        committed = np.array(sc.trajectory(pv.vehicle_id).control_points_enu_m)
+        np.testing.assert_allclose(committed, pv.curve.control_points, rtol=0.0, atol=1e-3)
+    block = committed_block(sc.text)
+    assert block.splitlines()[1] == render_block(fresh, spec_path.name).splitlines()[1]
