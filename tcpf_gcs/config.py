@@ -42,6 +42,7 @@ __all__ = [
     "field_docs",
     "load_toml",
     "parse",
+    "schema_markdown",
 ]
 
 T = TypeVar("T")
@@ -290,3 +291,91 @@ def field_docs(cls: type) -> dict[str, str]:
         ):
             docs[prev.target.id] = inspect.cleandoc(stmt.value.value)
     return docs
+
+
+def _short_type(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        return _short_type(args[0]) + " (optional)"
+    if tp is float:
+        return "number"
+    if tp is Fraction:
+        return "number (exact)"
+    if tp is int:
+        return "integer"
+    if tp is bool:
+        return "boolean"
+    if tp is str:
+        return "string"
+    if origin is Literal:
+        return " \\| ".join(f'`"{a}"`' for a in get_args(tp))
+    if origin is tuple:
+        args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            inner = args[0]
+            if dataclasses.is_dataclass(inner):
+                return "array of tables"
+            return f"array of {_short_type(inner)}"
+        return f"[{', '.join(_short_type(a) for a in args)}]"
+    if origin is dict:
+        return f"table of {_short_type(get_args(tp)[1])}"
+    if dataclasses.is_dataclass(tp):
+        return "table"
+    return str(tp)
+
+
+def _default_text(f: dataclasses.Field) -> str:
+    if f.default is not dataclasses.MISSING:
+        d = f.default
+        if dataclasses.is_dataclass(d):
+            return "(see table)"
+        if d is None:
+            return "—"
+        if isinstance(d, tuple) and d and dataclasses.is_dataclass(d[0]):
+            return "(see table)"
+        return f"`{d!r}`".replace("|", "\\|")
+    if f.default_factory is not dataclasses.MISSING:
+        v = f.default_factory()
+        return "(see table)" if dataclasses.is_dataclass(v) else f"`{v!r}`"
+    return "**required**"
+
+
+def _nested(tp: Any) -> type | None:
+    origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        return _nested(args[0])
+    if dataclasses.is_dataclass(tp):
+        return tp
+    if origin is tuple:
+        args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis and dataclasses.is_dataclass(args[0]):
+            return args[0]
+    return None
+
+
+def schema_markdown(cls: type, table: str, *, array: bool = False) -> str:
+    """Markdown reference of every key of ``cls`` (and of its nested tables), from the type
+    hints, defaults and attribute docstrings. ``table`` is the TOML table name, e.g. ``mission``.
+    """
+    hints = _hints(cls)
+    docs = field_docs(cls)
+    title = f"[[{table}]]" if array else f"[{table}]"
+    lines = [f"### `{title}`", ""]
+    cls_doc = inspect.cleandoc(cls.__doc__ or "")
+    if cls_doc:
+        lines += [cls_doc.splitlines()[0], ""]
+    lines += ["| key | type | default | meaning |", "| --- | --- | --- | --- |"]
+    subs: list[str] = []
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp = hints[f.name]
+        doc = " ".join(docs.get(f.name, "").split()).replace("|", "\\|")
+        lines.append(f"| `{f.name}` | {_short_type(tp)} | {_default_text(f)} | {doc} |")
+        sub = _nested(tp)
+        if sub is not None:
+            is_array = get_origin(tp) is tuple
+            subs.append(schema_markdown(sub, f"{table}.{f.name}", array=is_array))
+    return "\n".join(lines) + "\n" + "".join("\n" + s for s in subs)

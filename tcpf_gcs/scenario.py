@@ -16,13 +16,14 @@ Errors are :class:`tcpf_gcs.config.ConfigError` and name the file, the key and t
 from __future__ import annotations
 
 import re
+import typing
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
 
 from sim_vehicles.params import QuadrotorParams, WindParams
-from tcpf_gcs.config import ConfigError, FieldError, load_toml, loads_toml, parse
+from tcpf_gcs.config import ConfigError, FieldError, load_toml, loads_toml, parse, schema_markdown
 from tcpf_gcs.coordination import Gains, PaceProfile
 from tcpf_gcs.frames import Geodetic
 from tcpf_gcs.topology import Digraph, Schedule, Slot, digraph_from_edges
@@ -41,6 +42,7 @@ __all__ = [
     "VehicleConfig",
     "load_scenario",
     "loads_scenario",
+    "reference_markdown",
 ]
 
 _FLEET_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -412,6 +414,18 @@ class Scenario:
         g0 = self.mission.gamma0_s if v.gamma0_s is None else v.gamma0_s
         gd0 = self.mission.gamma_dot0 if v.gamma_dot0 is None else v.gamma_dot0
         return g0, gd0
+
+
+def reference_markdown() -> str:
+    """The key reference of scenario files (the generated part of ``docs/scenarios.md``)."""
+    hints = _ScenarioFile.__dataclass_fields__
+    parts = []
+    for name in hints:
+        tp = typing.get_type_hints(_ScenarioFile)[name]
+        array = typing.get_origin(tp) is tuple
+        inner = typing.get_args(tp)[0] if array else tp
+        parts.append(schema_markdown(inner, name, array=array))
+    return "\n".join(parts)
 
 
 def loads_scenario(text: str, source: str = "<string>") -> Scenario:

@@ -21,7 +21,7 @@ EXIT_FAIL = 1
 EXIT_BAD_INPUT = 2
 
 # Sub-command modules, in help order. A module missing here is not a command.
-_COMMANDS = ("topology", "plan")
+_COMMANDS = ("scenario", "topology", "plan")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,7 +54,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return EXIT_OK
-
-
-if __name__ == "__main__":
-    sys.exit(main())
