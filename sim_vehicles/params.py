@@ -52,6 +52,12 @@ class QuadrotorParams:
     """Battery capacity, mAh (drives BATTERY_STATUS and SYS_STATUS)."""
     battery_cells: int = 4
     """Series cells of the LiPo battery."""
+    battery_hover_current_a: float = 16.0
+    """Battery current drawn by the motors at hover thrust, A (scales as thrust^1.5)."""
+    battery_avionics_current_a: float = 0.5
+    """Battery current drawn by the avionics, armed or not, A."""
+    battery_resistance_ohm: float = 0.02
+    """Internal resistance of the battery pack (voltage sag under load), Ω."""
 
     def __post_init__(self) -> None:
         _positive("mass_kg", self.mass_kg)
@@ -74,6 +80,9 @@ class QuadrotorParams:
         _positive("battery_capacity_mah", self.battery_capacity_mah)
         if self.battery_cells < 1:
             raise FieldError("battery_cells", f"must be >= 1 (got {self.battery_cells})")
+        _non_negative("battery_hover_current_a", self.battery_hover_current_a)
+        _non_negative("battery_avionics_current_a", self.battery_avionics_current_a)
+        _non_negative("battery_resistance_ohm", self.battery_resistance_ohm)
         max_thrust = 4.0 * self.thrust_coeff_n_s2 * self.rotor_speed_max_rad_s**2
         if max_thrust <= self.mass_kg * 9.80665:
             raise FieldError(
@@ -106,10 +115,14 @@ class TurbulenceParams:
     """RMS turbulence velocity σ, m/s (0 disables turbulence)."""
     length_scale_m: float = 50.0
     """Turbulence length scale L, m."""
+    reference_airspeed_m_s: float = 5.0
+    """Speed V that turns the spatial Dryden spectra into time (frozen turbulence, τ = L/V),
+    m/s; the steady wind speed is used instead when it is larger."""
 
     def __post_init__(self) -> None:
         _non_negative("intensity_m_s", self.intensity_m_s)
         _positive("length_scale_m", self.length_scale_m)
+        _positive("reference_airspeed_m_s", self.reference_airspeed_m_s)
 
 
 @dataclass(frozen=True)

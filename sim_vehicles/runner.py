@@ -1,0 +1,276 @@
+"""The real-time loop: fixed-rate physics of co-hosted vehicles and their MAVLink I/O.
+
+:class:`VehicleHost` steps every vehicle at the physics rate against an injectable
+monotonic clock (``speedup`` × real time), waits for the next step on the endpoints'
+sockets (so commands and setpoints are handled as soon as they arrive), and after each step
+lets every endpoint send what is due. Step ``k`` is scheduled at ``t0 + k · dt / speedup``;
+it *misses its deadline* when it starts more than one period late. Far behind (a suspended
+process), the schedule is re-anchored instead of racing to catch up; the skipped time is
+reported.
+
+With several vehicles of one model the rigid bodies are integrated together by
+:class:`~sim_vehicles.dynamics.BatchedDynamics` (``batched=True``), otherwise one by one
+with :func:`~sim_vehicles.dynamics.step_flat`.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_vehicles.dynamics import BatchedDynamics
+from sim_vehicles.mavlink_endpoint import MavlinkEndpoint
+from sim_vehicles.vehicle import SimVehicle
+
+__all__ = ["LoopStats", "StepTimeHistogram", "VehicleHost", "select_wait"]
+
+Wait = Callable[[Sequence[socket.socket], float], Sequence[socket.socket]]
+
+
+def select_wait(socks: Sequence[socket.socket], timeout_s: float) -> Sequence[socket.socket]:
+    """Block until a socket is readable or ``timeout_s`` passes; the readable sockets."""
+    if not socks:
+        return []
+    try:
+        readable, _, _ = select.select(socks, [], [], max(timeout_s, 0.0))
+    except InterruptedError:
+        return []
+    return readable
+
+
+class StepTimeHistogram:
+    """Log-spaced histogram of durations (1 µs .. 10 s, 2 % bins) for percentiles."""
+
+    _LO = 1e-6
+    _RATIO = 1.02
+
+    def __init__(self) -> None:
+        self._n_bins = int(math.log(1e7) / math.log(self._RATIO)) + 2
+        self._counts = [0] * self._n_bins
+        self.count = 0
+        self.max_s = 0.0
+        self.total_s = 0.0
+
+    def add(self, d: float) -> None:
+        """Record one duration, s."""
+        self.count += 1
+        self.total_s += d
+        if d > self.max_s:
+            self.max_s = d
+        k = 0 if d <= self._LO else int(math.log(d / self._LO) / math.log(self._RATIO)) + 1
+        self._counts[min(k, self._n_bins - 1)] += 1
+
+    def quantile(self, q: float) -> float:
+        """Upper edge of the bin holding quantile ``q`` (0 if empty), s."""
+        if self.count == 0:
+            return 0.0
+        rank = q * self.count
+        acc = 0
+        for k, c in enumerate(self._counts):
+            acc += c
+            if acc >= rank:
+                return min(self._LO * self._RATIO**k, self.max_s)
+        return self.max_s
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """How well the host kept real time."""
+
+    vehicles: int
+    """Co-hosted vehicles."""
+    physics_hz: float
+    """Physics rate, Hz (simulation time)."""
+    speedup: float
+    """Requested simulation speed / real time."""
+    steps: int
+    """Physics steps taken (each steps every vehicle)."""
+    missed_deadlines: int
+    """Steps that started more than one period after their scheduled time."""
+    resyncs: int
+    """Times the schedule was re-anchored after falling far behind."""
+    wall_s: float
+    """Wall time of the run, s."""
+    sim_s: float
+    """Simulation time advanced, s."""
+    real_time_factor: float
+    """sim_s / wall_s (≈ speedup when real time is kept)."""
+    step_time_p50_s: float
+    """Median wall time of one step of all vehicles (physics + autopilot + I/O), s."""
+    step_time_p99_s: float
+    """99th percentile of that, s."""
+    step_time_max_s: float
+    """Maximum of that, s."""
+    busy_fraction: float
+    """Fraction of wall time spent stepping (the rest waits on sockets)."""
+
+    def as_dict(self) -> dict[str, float | int]:
+        """Field name → value."""
+        return dict(self.__dict__)
+
+
+class VehicleHost:
+    """Runs vehicles and their endpoints in (scaled) real time.
+
+    Parameters
+    ----------
+    vehicles
+        The vehicles (one physics rate for all).
+    endpoints
+        Their MAVLink endpoints (may be empty, e.g. to benchmark physics alone).
+    clock
+        Monotonic clock, s.
+    wait
+        ``wait(sockets, timeout_s) -> readable`` (default :func:`select_wait`).
+    speedup
+        Simulation seconds per wall second.
+    batched
+        Integrate all vehicles with :class:`BatchedDynamics` (default: when there are
+        several vehicles sharing one model).
+    max_lag_s
+        Lateness (wall s) beyond which the schedule is re-anchored.
+    """
+
+    def __init__(
+        self,
+        vehicles: Sequence[SimVehicle],
+        endpoints: Sequence[MavlinkEndpoint],
+        *,
+        clock: Callable[[], float],
+        wait: Wait = select_wait,
+        speedup: float = 1.0,
+        batched: bool | None = None,
+        max_lag_s: float = 0.5,
+    ) -> None:
+        if not vehicles:
+            raise ValueError("a host needs at least one vehicle")
+        if not speedup > 0.0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        dts = {v.dt_s for v in vehicles}
+        if len(dts) != 1:
+            raise ValueError(f"all vehicles must share one physics step, got {sorted(dts)}")
+        self.vehicles = list(vehicles)
+        self.endpoints = list(endpoints)
+        self._clock = clock
+        self._wait = wait
+        self.speedup = speedup
+        self.dt_s = dts.pop()
+        same_model = len({v.model for v in vehicles}) == 1
+        if batched is None:
+            batched = len(vehicles) > 1 and same_model
+        if batched and not same_model:
+            raise ValueError("batched stepping needs every vehicle to share one model")
+        self._batch = BatchedDynamics(vehicles[0].model) if batched else None
+        self._max_lag = max_lag_s
+        self._sock_owner: dict[socket.socket, MavlinkEndpoint] = {}
+        for ep in self.endpoints:
+            for s in ep.sockets():
+                self._sock_owner[s] = ep
+        self._socks = list(self._sock_owner)
+        self.histogram = StepTimeHistogram()
+        self.steps = 0
+        self.missed_deadlines = 0
+        self.resyncs = 0
+        self._wall_s = 0.0
+        self._sim_s = 0.0
+
+    @property
+    def batched(self) -> bool:
+        """Whether the rigid bodies are integrated together."""
+        return self._batch is not None
+
+    def step_all(self) -> None:
+        """One physics step of every vehicle (no I/O)."""
+        vs = self.vehicles
+        if self._batch is None:
+            for v in vs:
+                v.step()
+            return
+        cmds = []
+        winds = []
+        for v in vs:
+            c, w = v.prepare_step()
+            cmds.append(c)
+            winds.append(w)
+        x = np.array([v.flat_state for v in vs])
+        out = self._batch.step(x, np.array(cmds), np.array(winds), self.dt_s).tolist()
+        for v, row in zip(vs, out, strict=True):
+            v.finish_step(tuple(row))
+
+    def _poll(self, readable: Sequence[socket.socket]) -> None:
+        for s in readable:
+            ep = self._sock_owner.get(s)
+            if ep is not None:
+                ep.poll(s)
+
+    def run(self, should_stop: Callable[[], bool], *, duration_s: float | None = None) -> LoopStats:
+        """Run until ``should_stop()`` is true (or ``duration_s`` of simulation time)."""
+        clock = self._clock
+        period = self.dt_s / self.speedup
+        sim_start = self.vehicles[0].time_s
+        t0 = clock()
+        k = 0
+        busy = 0.0
+        load_window_start = t0
+        load_busy = 0.0
+        steps_limit = None if duration_s is None else round(duration_s / self.dt_s)
+        while not should_stop():
+            if steps_limit is not None and k >= steps_limit:
+                break
+            now = clock()
+            scheduled = t0 + k * period
+            if now < scheduled:
+                self._poll(self._wait(self._socks, scheduled - now))
+                continue
+            late = now - scheduled
+            if late > self._max_lag:
+                self.resyncs += 1
+                t0 = now - k * period
+            elif late > period:
+                self.missed_deadlines += 1
+            start = clock()
+            self.step_all()
+            for ep in self.endpoints:
+                ep.send_due()
+            end = clock()
+            d = end - start
+            self.histogram.add(d)
+            busy += d
+            load_busy += d
+            k += 1
+            self.steps += 1
+            if end - load_window_start >= 1.0:
+                permille = int(1000.0 * load_busy / (end - load_window_start))
+                for ep in self.endpoints:
+                    ep.load_permille = permille
+                load_window_start, load_busy = end, 0.0
+        wall = clock() - t0
+        self._wall_s += max(wall, 0.0)
+        self._sim_s += self.vehicles[0].time_s - sim_start
+        return self.stats(busy_s=busy, wall_s=wall)
+
+    def stats(self, *, busy_s: float | None = None, wall_s: float | None = None) -> LoopStats:
+        """Statistics of the runs so far."""
+        wall = self._wall_s if wall_s is None else wall_s
+        h = self.histogram
+        busy = h.total_s if busy_s is None else busy_s
+        return LoopStats(
+            vehicles=len(self.vehicles),
+            physics_hz=1.0 / self.dt_s,
+            speedup=self.speedup,
+            steps=self.steps,
+            missed_deadlines=self.missed_deadlines,
+            resyncs=self.resyncs,
+            wall_s=wall,
+            sim_s=self._sim_s,
+            real_time_factor=self._sim_s / wall if wall > 0 else 0.0,
+            step_time_p50_s=h.quantile(0.5),
+            step_time_p99_s=h.quantile(0.99),
+            step_time_max_s=h.max_s,
+            busy_fraction=busy / wall if wall > 0 else 0.0,
+        )

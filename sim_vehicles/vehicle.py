@@ -1,0 +1,465 @@
+"""One simulated vehicle: dynamics + wind + autopilot + sensors + battery, with a direct API.
+
+:class:`SimVehicle` is what both harnesses drive. The MAVLink endpoint
+(:mod:`sim_vehicles.mavlink_endpoint`) calls the same methods a lockstep harness calls:
+:meth:`~SimVehicle.arm`, :meth:`~SimVehicle.set_mode`, :meth:`~SimVehicle.takeoff`, ...
+return the :class:`~sim_vehicles.px4.MavResult` a COMMAND_ACK carries;
+:meth:`~SimVehicle.submit_setpoint` takes the typed setpoints of :mod:`tcpf_gcs.setpoints`;
+:meth:`~SimVehicle.telemetry` returns a :class:`TelemetrySnapshot`.
+
+Frames. The vehicle's LOCAL_NED origin, EKF origin and home are its spawn point on the
+ground (:func:`spawn_point_enu`), converted to geodetic with PX4's local projection about the
+scenario origin; GLOBAL_POSITION_INT and friends are reprojected from LOCAL_NED about the EKF
+origin, as PX4 does. The estimate is the true state (a perfect EKF); the IMU is noiseless.
+
+Time. :attr:`SimVehicle.time_s` is simulation time since boot, ``k · dt`` after ``k`` fixed
+steps; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sim_vehicles.autopilot import Autopilot, Estimate, SetpointResult
+from sim_vehicles.battery import Battery, BatteryState
+from sim_vehicles.dynamics import (
+    GRAVITY_M_S2,
+    RigidBodyState,
+    hover_rotor_speed_rad_s,
+    hover_thrust_fraction,
+    model_constants,
+    step_flat,
+)
+from sim_vehicles.parameters import ParameterStore, ParamSetResult, default_param_specs
+from sim_vehicles.params import QuadrotorParams, WindParams
+from sim_vehicles.px4 import FlightMode, LandedState, MavResult, MavSeverity
+from sim_vehicles.rotations import Quat, Vec3, quat_from_yaw, quat_to_euler, rotate_inverse
+from sim_vehicles.wind import WindField
+from tcpf_gcs.frames import Geodetic, LocalProjection
+from tcpf_gcs.scenario import Scenario
+from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+
+__all__ = [
+    "EARTH_FIELD_NED_GAUSS",
+    "PX4_SITL_HOME",
+    "ImuSample",
+    "SimVehicle",
+    "TelemetrySnapshot",
+    "spawn_point_enu",
+]
+
+PX4_SITL_HOME = Geodetic(47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (Zurich), the origin used without a scenario."""
+
+EARTH_FIELD_NED_GAUSS: Vec3 = (0.21, 0.015, 0.43)
+"""Geomagnetic field used by the simulated magnetometer (near Zurich), gauss."""
+
+
+def spawn_point_enu(scenario: Scenario | None, vehicle_id: int) -> Vec3:
+    """Where vehicle ``vehicle_id`` starts, in the scenario ENU frame, on the ground.
+
+    With a trajectory for the vehicle: the horizontal position of ``p_d(0)`` (the first
+    Bézier control point) plus the vehicle's ``initial_offset_enu_m``, at z = 0. Otherwise
+    (no scenario, or no trajectory yet): ``(5 · instance, 0, 0)``, instance = id − 1.
+    """
+    if not 1 <= vehicle_id <= 255:
+        raise ValueError(f"vehicle_id must be in 1..255, got {vehicle_id}")
+    if scenario is not None:
+        vc = scenario.vehicle(vehicle_id)
+        try:
+            tr = scenario.trajectory(vehicle_id)
+        except KeyError:
+            tr = None
+        if tr is not None:
+            p0 = tr.control_points_enu_m[0]
+            off = vc.initial_offset_enu_m
+            return (float(p0[0] + off[0]), float(p0[1] + off[1]), 0.0)
+    return (5.0 * (vehicle_id - 1), 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Noiseless IMU, magnetometer and barometer (HIGHRES_IMU)."""
+
+    accel_frd_m_s2: Vec3
+    """Specific force in body axes, m/s² (−g on z at rest)."""
+    gyro_frd_rad_s: Vec3
+    """Angular rate, rad/s."""
+    mag_frd_gauss: Vec3
+    """Magnetic field in body axes, gauss."""
+    abs_pressure_hpa: float
+    """Static pressure (ISA), hPa."""
+    pressure_alt_m: float
+    """Altitude from pressure, m."""
+    temperature_c: float
+    """Air temperature (ISA), °C."""
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetrySnapshot:
+    """Everything the vehicle reports, at one instant."""
+
+    time_boot_s: float
+    """Simulation time since boot, s."""
+    position_ned_m: Vec3
+    """LOCAL_NED position (origin = EKF origin = spawn point), m."""
+    velocity_ned_m_s: Vec3
+    """Velocity NED, m/s."""
+    q_wxyz: Quat
+    """Attitude, body FRD → NED."""
+    euler_rad: Vec3
+    """(roll, pitch, yaw), rad."""
+    rates_frd_rad_s: Vec3
+    """Body rates, rad/s."""
+    global_position: Geodetic
+    """Geodetic position (reprojected about the EKF origin)."""
+    relative_alt_m: float
+    """Altitude above home, m."""
+    armed: bool
+    """Motors armed."""
+    flight_mode: FlightMode
+    """The mode being flown (a failsafe shows here)."""
+    custom_mode: int
+    """PX4 ``custom_mode`` of :attr:`flight_mode`."""
+    landed_state: LandedState
+    """MAV_LANDED_STATE."""
+    in_failsafe: bool
+    """A failsafe is active."""
+    prearm_ok: bool
+    """Arming would pass the pre-arm checks in the current mode."""
+    battery: BatteryState
+    """Battery reading."""
+    home: Geodetic
+    """Home position."""
+    home_ned_m: Vec3
+    """Home in LOCAL_NED, m."""
+    ekf_origin: Geodetic
+    """EKF (LOCAL_NED) origin: the spawn point."""
+    imu: ImuSample
+    """IMU reading."""
+    attitude_sp_q_wxyz: Quat
+    """Attitude setpoint."""
+    rates_sp_frd_rad_s: Vec3
+    """Body-rate setpoint, rad/s."""
+    thrust_sp: float
+    """Normalised collective thrust setpoint."""
+    position_sp_ned_m: Vec3
+    """Position setpoint (nan = uncontrolled), m."""
+    velocity_sp_ned_m_s: Vec3
+    """Velocity setpoint (nan = uncontrolled), m/s."""
+    accel_sp_ned_m_s2: Vec3
+    """Acceleration feed-forward (nan = none), m/s²."""
+    yaw_sp_rad: float
+    """Heading setpoint, rad."""
+    rotor_speeds_rad_s: tuple[float, float, float, float]
+    """Rotor speeds, rad/s."""
+    wind_ned_m_s: Vec3
+    """Wind at the vehicle, m/s."""
+
+
+class SimVehicle:
+    """A simulated quadrotor and its PX4-like autopilot.
+
+    Parameters
+    ----------
+    vehicle_id
+        MAVLink system id, 1..255 (PX4 SITL instance = id − 1).
+    spawn_enu_m
+        Spawn point in the scenario ENU frame (z ignored: vehicles start on the ground).
+    scenario_origin
+        Geodetic origin of the scenario ENU frame.
+    model
+        Airframe parameters.
+    wind
+        Wind parameters (turbulence seeded by ``(wind.seed, vehicle_id)``).
+    physics_hz
+        Fixed physics rate, Hz (≥ 400 recommended).
+    position_loop_hz
+        Rate of the position controller and mode logic, Hz.
+    wind_time_offset_s
+        Added to :attr:`time_s` to evaluate the wind (gust times are in that clock).
+    param_overrides
+        Initial parameter values (PX4 names), e.g. ``{"COM_OBL_RC_ACT": 4}``.
+    """
+
+    def __init__(
+        self,
+        vehicle_id: int,
+        *,
+        spawn_enu_m: Vec3 | None = None,
+        scenario_origin: Geodetic = PX4_SITL_HOME,
+        model: QuadrotorParams | None = None,
+        wind: WindParams | None = None,
+        physics_hz: float = 400.0,
+        position_loop_hz: float = 100.0,
+        wind_time_offset_s: float = 0.0,
+        param_overrides: dict[str, float] | None = None,
+    ) -> None:
+        if not 1 <= vehicle_id <= 255:
+            raise ValueError(f"vehicle_id must be in 1..255, got {vehicle_id}")
+        if not physics_hz > 0.0:
+            raise ValueError(f"physics_hz must be > 0, got {physics_hz}")
+        self.vehicle_id = vehicle_id
+        self.model = model if model is not None else QuadrotorParams()
+        self._consts = model_constants(self.model)
+        spawn = spawn_enu_m if spawn_enu_m is not None else (5.0 * (vehicle_id - 1), 0.0, 0.0)
+        self.spawn_enu_m: Vec3 = (float(spawn[0]), float(spawn[1]), 0.0)
+        self.scenario_origin = scenario_origin
+        self.ekf_origin = LocalProjection(scenario_origin).enu_to_geodetic(self.spawn_enu_m)
+        self._proj = LocalProjection(self.ekf_origin)
+        self.home = self.ekf_origin
+        self.dt_s = 1.0 / physics_hz
+        self._k = 0
+        self.params = ParameterStore(
+            default_param_specs(self.model, vehicle_id), overrides=param_overrides
+        )
+        self.autopilot = Autopilot(self.params, self.model, position_loop_hz=position_loop_hz)
+        self.wind_field = WindField(wind if wind is not None else WindParams(), vehicle_id)
+        self._wind_offset = wind_time_offset_s
+        self.battery = Battery(self.model)
+        self._x: tuple[float, ...] = RigidBodyState().to_flat()
+        self._accel_ned: Vec3 = (0.0, 0.0, 0.0)
+        self._wind_ned: Vec3 = (0.0, 0.0, 0.0)
+        self._pending_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, vehicle_id: int, **kwargs: object) -> SimVehicle:
+        """The vehicle ``vehicle_id`` of a scenario: its spawn point, model and wind."""
+        return cls(
+            vehicle_id,
+            spawn_enu_m=spawn_point_enu(scenario, vehicle_id),
+            scenario_origin=scenario.mission.origin.geodetic,
+            model=scenario.vehicle_model,
+            wind=scenario.wind,
+            **kwargs,  # type: ignore[arg-type]
+        )
+
+    # ------------------------------------------------------------------ time and state
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time since boot, s."""
+        return self._k * self.dt_s
+
+    @property
+    def instance(self) -> int:
+        """PX4 SITL instance (id − 1)."""
+        return self.vehicle_id - 1
+
+    @property
+    def state(self) -> RigidBodyState:
+        """The true rigid-body state."""
+        return RigidBodyState.from_flat(self._x)
+
+    @property
+    def flat_state(self) -> tuple[float, ...]:
+        """The true state as 17 floats (see :mod:`sim_vehicles.dynamics`)."""
+        return self._x
+
+    def estimate(self) -> Estimate:
+        """The estimate the autopilot sees (the true state)."""
+        x = self._x
+        return Estimate(
+            (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]), (x[10], x[11], x[12])
+        )
+
+    def prepare_step(self) -> tuple[tuple[float, float, float, float], Vec3]:
+        """Run the autopilot for the coming step: (rotor commands rad/s, wind NED m/s).
+
+        For harnesses that integrate many vehicles at once (:class:`BatchedDynamics`):
+        call this, integrate, then :meth:`finish_step`. :meth:`step` does all three.
+        """
+        t = self.time_s
+        self.autopilot.battery_remaining = self.battery.remaining
+        cmd = self.autopilot.update(t, self.estimate())
+        self._wind_ned = self.wind_field.wind_ned_m_s(t + self._wind_offset)
+        self._pending_cmd = cmd
+        return cmd, self._wind_ned
+
+    def finish_step(self, new_state: tuple[float, ...]) -> None:
+        """Accept the integrated state of the step prepared by :meth:`prepare_step`."""
+        x0 = self._x
+        dt = self.dt_s
+        self._accel_ned = (
+            (new_state[3] - x0[3]) / dt,
+            (new_state[4] - x0[4]) / dt,
+            (new_state[5] - x0[5]) / dt,
+        )
+        self._x = tuple(new_state)
+        self._k += 1
+        o1, o2, o3, o4 = new_state[13], new_state[14], new_state[15], new_state[16]
+        thrust = self._consts.thrust_coeff * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+        self.battery.step(dt, thrust / (self.model.mass_kg * GRAVITY_M_S2), self.autopilot.armed)
+
+    def step(self) -> None:
+        """Advance one fixed physics step (autopilot, wind, RK4, battery)."""
+        cmd, wind = self.prepare_step()
+        self.finish_step(step_flat(self._x, cmd, wind, self.dt_s, self._consts))
+
+    def run_for(self, duration_s: float) -> None:
+        """Step for ``duration_s`` of simulation time (rounded to whole steps)."""
+        for _ in range(round(duration_s / self.dt_s)):
+            self.step()
+
+    # ------------------------------------------------------------------ direct API
+
+    def arm(self) -> MavResult:
+        """Arm (pre-arm checks run)."""
+        return self.autopilot.arm(self.time_s)
+
+    def disarm(self, *, force: bool = False) -> MavResult:
+        """Disarm (refused in the air unless ``force``)."""
+        return self.autopilot.disarm(self.time_s, force=force)
+
+    def set_mode(self, mode: FlightMode | int) -> MavResult:
+        """Switch mode; an int is a PX4 ``custom_mode`` word (UNSUPPORTED if unknown)."""
+        if not isinstance(mode, FlightMode):
+            try:
+                mode = FlightMode(mode)
+            except ValueError:
+                return MavResult.UNSUPPORTED
+        return self.autopilot.set_mode(mode, self.time_s)
+
+    def takeoff(
+        self, altitude_amsl_m: float | None = None, yaw_rad: float | None = None
+    ) -> MavResult:
+        """AUTO.TAKEOFF to an AMSL altitude (``None``/nan: ``MIS_TAKEOFF_ALT`` above home)."""
+        rel = None
+        if altitude_amsl_m is not None and not math.isnan(altitude_amsl_m):
+            rel = altitude_amsl_m - self.home.alt_m
+        yaw = None if yaw_rad is None or math.isnan(yaw_rad) else yaw_rad
+        return self.autopilot.takeoff(self.time_s, rel, yaw)
+
+    def land(self) -> MavResult:
+        """AUTO.LAND here."""
+        return self.autopilot.land(self.time_s)
+
+    def return_to_launch(self) -> MavResult:
+        """AUTO.RTL."""
+        return self.autopilot.return_to_launch(self.time_s)
+
+    def terminate(self) -> MavResult:
+        """Flight termination (motors off)."""
+        return self.autopilot.terminate(self.time_s)
+
+    def reposition(self, target: Geodetic, yaw_rad: float | None = None) -> MavResult:
+        """Fly to and hold at a geodetic point (DO_REPOSITION)."""
+        ned = self._proj.project(target)
+        return self.autopilot.reposition(self.time_s, ned, yaw_rad)
+
+    def set_home(self, home: Geodetic | None = None) -> MavResult:
+        """Move home (not the EKF origin) to ``home`` or, if ``None``, to here."""
+        if home is None:
+            x = self._x
+            home = self._proj.reproject(x[0], x[1], x[2])
+        vals = (home.lat_deg, home.lon_deg, home.alt_m)
+        if not all(math.isfinite(v) for v in vals) or abs(home.lat_deg) > 90.0:
+            return MavResult.DENIED
+        self.home = home
+        self.autopilot.home_ned_m = self._proj.project(home)
+        return MavResult.ACCEPTED
+
+    def submit_setpoint(
+        self, setpoint: PositionTarget | AttitudeTarget, now_s: float | None = None
+    ) -> SetpointResult:
+        """Offboard setpoint received at ``now_s`` (default: now)."""
+        t = self.time_s if now_s is None else now_s
+        return self.autopilot.submit_setpoint(setpoint, t)
+
+    def get_param(self, name: str) -> float:
+        """Current value of a parameter (KeyError if unknown)."""
+        return self.params.get(name)
+
+    def set_param(self, name: str, value: float) -> ParamSetResult:
+        """Set a parameter (validated; read-only ones refused)."""
+        return self.params.set(name, value)
+
+    def drain_events(self) -> list[tuple[MavSeverity, str]]:
+        """Events since the last call (for STATUSTEXT)."""
+        ev = self.autopilot.events
+        self.autopilot.events = []
+        return ev
+
+    def reset_hovering(
+        self,
+        position_ned_m: Vec3,
+        yaw_rad: float = 0.0,
+        mode: FlightMode = FlightMode.AUTO_LOITER,
+    ) -> None:
+        """Teleport to a hover at ``position_ned_m`` (LOCAL_NED), armed, in ``mode``.
+
+        The rigid body is put in hover equilibrium (level, at rest, rotors at hover speed)
+        and the autopilot in the state a completed takeoff ends in
+        (:meth:`Autopilot.reset_hovering`). Time is not reset.
+        """
+        if position_ned_m[2] > 0.0:
+            raise ValueError(
+                f"hover position must be above the ground (down <= 0), got {position_ned_m}"
+            )
+        w = hover_rotor_speed_rad_s(self.model)
+        self._x = RigidBodyState(
+            position_ned_m=tuple(float(v) for v in position_ned_m),  # type: ignore[arg-type]
+            q_wxyz=quat_from_yaw(yaw_rad),
+            rotor_speeds_rad_s=(w, w, w, w),
+        ).to_flat()
+        self._accel_ned = (0.0, 0.0, 0.0)
+        self.autopilot.reset_hovering(
+            self.time_s, self.estimate(), mode, true_hover_thrust=hover_thrust_fraction(self.model)
+        )
+
+    # ------------------------------------------------------------------ telemetry
+
+    def imu(self) -> ImuSample:
+        """The IMU reading of the last step."""
+        x = self._x
+        q = (x[6], x[7], x[8], x[9])
+        a = self._accel_ned
+        f = rotate_inverse(q, (a[0], a[1], a[2] - GRAVITY_M_S2))
+        alt = self.ekf_origin.alt_m - x[2]
+        pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        return ImuSample(
+            accel_frd_m_s2=f,
+            gyro_frd_rad_s=(x[10], x[11], x[12]),
+            mag_frd_gauss=rotate_inverse(q, EARTH_FIELD_NED_GAUSS),
+            abs_pressure_hpa=pressure,
+            pressure_alt_m=alt,
+            temperature_c=15.0 - 0.0065 * alt,
+        )
+
+    def telemetry(self) -> TelemetrySnapshot:
+        """A :class:`TelemetrySnapshot` of now."""
+        x = self._x
+        ap = self.autopilot
+        q = (x[6], x[7], x[8], x[9])
+        home_ned = ap.home_ned_m
+        return TelemetrySnapshot(
+            time_boot_s=self.time_s,
+            position_ned_m=(x[0], x[1], x[2]),
+            velocity_ned_m_s=(x[3], x[4], x[5]),
+            q_wxyz=q,
+            euler_rad=quat_to_euler(q),
+            rates_frd_rad_s=(x[10], x[11], x[12]),
+            global_position=self._proj.reproject(x[0], x[1], x[2]),
+            relative_alt_m=home_ned[2] - x[2],
+            armed=ap.armed,
+            flight_mode=ap.mode,
+            custom_mode=int(ap.mode),
+            landed_state=ap.landed_state,
+            in_failsafe=ap.in_failsafe,
+            prearm_ok=ap.prearm_failure(self.time_s) is None,
+            battery=self.battery.state,
+            home=self.home,
+            home_ned_m=home_ned,
+            ekf_origin=self.ekf_origin,
+            imu=self.imu(),
+            attitude_sp_q_wxyz=ap.q_sp,
+            rates_sp_frd_rad_s=ap.rates_sp,
+            thrust_sp=ap.collective_thrust,
+            position_sp_ned_m=ap.position_sp,
+            velocity_sp_ned_m_s=ap.velocity_sp,
+            accel_sp_ned_m_s2=ap.accel_sp,
+            yaw_sp_rad=ap.yaw_sp_rad,
+            rotor_speeds_rad_s=(x[13], x[14], x[15], x[16]),
+            wind_ned_m_s=self._wind_ned,
+        )
