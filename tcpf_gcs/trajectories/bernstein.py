@@ -69,7 +69,8 @@ def _binomials(n: int) -> FloatArray:
 
 
 def binomials(n: int) -> FloatArray:
-    """``[C(n, 0), ..., C(n, n)]`` as floats (exact for n ≤ 1020 up to rounding of large values).
+    """``[C(n, 0), ..., C(n, n)]`` as floats (exact while C(n, k) < 2⁵³, i.e. n ≤ 56;
+    correctly rounded beyond).
 
     The returned array is shared and read-only.
     """

@@ -51,7 +51,8 @@ def render_block(plan: Plan, spec_name: str, newline: str = "\n") -> str:
     cost = "∫‖p̈‖² dt" if spec.objective == "acceleration" else "∫‖d³p/dt³‖² dt"
     lines = [
         BEGIN_MARKER,
-        f"# Planned by `tcpf-gcs plan {spec_name}`: {len(plan.vehicles)} Bézier curves of degree "
+        f"# Planned by `tcpf-gcs plan {spec_name}`: {len(plan.vehicles)} Bézier "
+        f"curve{'s' * (len(plan.vehicles) != 1)} of degree "
         f"{spec.degree} on [0, {spec.t_f_s:g}] s",
         f"# minimising {cost}, with d_safe = {spec.d_safe_m:g} m, v_max = {spec.v_max_m_s:g} m/s, "
         f"a_max = {spec.a_max_m_s2:g} m/s².",
