@@ -520,6 +520,9 @@ class FleetSession:
         self._keys: dict[tuple[Any, ...], str] = {}
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
         self._queryables: dict[int, zenoh.Queryable[None]] = {}
+        # Commands answered later through a Future: the session owns each query (and its
+        # Future) until it is answered, so neither depends on the handler keeping a reference.
+        self._pending: dict[int, tuple[Future[Reply], zenoh.Query]] = {}
         self._alive: set[int] = set()
         self._alive_cond = threading.Condition(threading.Lock())
         self._join_cbs: list[Callable[[int], None]] = []
@@ -578,6 +581,11 @@ class FleetSession:
             self._tokens.clear()
             self._queryables.clear()
             self._publishers.clear()
+            pending = list(self._pending.values())
+            self._pending.clear()
+        for _, query in pending:  # unanswered commands: the querier sees no reply
+            with contextlib.suppress(zenoh.ZError):
+                query.drop()
         for entity in entities:
             with contextlib.suppress(zenoh.ZError):  # already gone with a closing session
                 entity.undeclare()
@@ -987,9 +995,19 @@ class FleetSession:
             self._send_reply(vehicle_id, key, query, _failed(cmd, exc))
             return
         if isinstance(result, Future):
-            result.add_done_callback(
-                lambda fut: self._send_reply(vehicle_id, key, query, _from_future(cmd, fut))
-            )
+            with self._send_lock:
+                if self._closed:
+                    query.drop()
+                    return
+                self._pending[id(result)] = (result, query)
+
+            def done(fut: Future[Reply]) -> None:
+                with self._send_lock:
+                    owned = self._pending.pop(id(fut), None) is not None
+                if owned:  # not already dropped by close()
+                    self._send_reply(vehicle_id, key, query, _from_future(cmd, fut))
+
+            result.add_done_callback(done)
             return
         if not isinstance(result, Reply):
             result = Reply(

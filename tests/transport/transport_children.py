@@ -15,7 +15,7 @@ import time
 import traceback
 from collections.abc import Callable
 from concurrent.futures import Future
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from tcpf_gcs.wire import Command, CommandCode, Coord, Reply, ReplyStatus
@@ -189,9 +189,12 @@ class Child:
         return self.process.pid
 
     def _recv(self, timeout_s: float) -> tuple[str, Any]:
-        if not self.conn.poll(timeout_s):
-            raise TimeoutError(f"child {self.pid} did not answer within {timeout_s} s")
-        return self.conn.recv()
+        ready = wait([self.conn, self.process.sentinel], timeout_s)
+        if self.conn in ready:
+            return self.conn.recv()
+        if ready:
+            raise RuntimeError(f"child {self.pid} died (exit code {self.process.exitcode})")
+        raise TimeoutError(f"child {self.pid} did not answer within {timeout_s} s")
 
     def call(self, op: str, *args: Any, timeout_s: float = 20.0) -> Any:
         """Run ``op`` in the child and return its result (raise if it failed)."""
