@@ -1,4 +1,4 @@
-"""``tcpf-gcs topology check``: Assumption 3, its constants, the exact rate and consensus weights."""
+"""``tcpf-gcs topology check``: Assumption 3, its constants, exact rate, consensus weights."""
 
 from __future__ import annotations
 

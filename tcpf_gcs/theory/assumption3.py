@@ -33,11 +33,12 @@ and in δ).
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from fractions import Fraction
+
+import numpy as np
 
 from tcpf_gcs.topology import Edge, Schedule
 
@@ -99,13 +100,14 @@ class Assumption3Result:
 
 
 def spanning_tree(
-    nodes: Iterable[int], edges: Iterable[Edge]
+    nodes: Iterable[int], edges: Iterable[Edge], *, best_root: bool = True
 ) -> tuple[int, dict[int, int], set[int]]:
     """A directed spanning tree (information flowing j → i along edges (i, j)), if one exists.
 
     Returns ``(root, parent, unreachable)``: ``parent[i] = j`` for each tree edge (i, j); a
     spanning tree exists iff ``unreachable`` is empty. When none exists, the root returned is
-    one that reaches the most nodes.
+    one that reaches the most nodes (``best_root=False`` skips that search, which costs one
+    breadth-first search per node, and returns the first candidate).
     """
     nodes = list(nodes)
     out: dict[int, list[int]] = {v: [] for v in nodes}
@@ -129,6 +131,9 @@ def spanning_tree(
     parent = _bfs_tree(candidate, out)
     if len(parent) + 1 == len(nodes):
         return candidate, parent, set()
+    if not best_root:
+        reached = set(parent) | {candidate}
+        return candidate, parent, {v for v in nodes if v not in reached}
     # No spanning tree: report the root that reaches the most nodes.
     best_root, best_parent = candidate, parent
     for v in nodes:
@@ -158,21 +163,6 @@ def _bfs_tree(root: int, out: dict[int, list[int]]) -> dict[int, int]:
 # ------------------------------------------------------------------------------------ ticks
 
 
-@dataclass(frozen=True)
-class _Ticks:
-    """A schedule in integer ticks of 1/scale seconds."""
-
-    scale: int
-    starts: tuple[int, ...]
-    ends: tuple[int, ...]
-    horizon: int  # period (periodic) or end of the finite part
-    runs: dict[Edge, tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]]
-    # per edge: run starts, run ends, active ticks before each run
-    active: dict[Edge, int]  # active ticks per period / in the finite part
-    tail: frozenset[Edge]
-    periodic: bool
-
-
 def _lcm_den(values: Iterable[Fraction]) -> int:
     d = 1
     for v in values:
@@ -180,122 +170,241 @@ def _lcm_den(values: Iterable[Fraction]) -> int:
     return d
 
 
-def _to_ticks(schedule: Schedule, extra: Iterable[Fraction]) -> _Ticks:
-    durations = [s.duration_s for s in schedule.slots]
-    scale = _lcm_den([*durations, *extra])
+@dataclass(frozen=True)
+class _Grid:
+    """A schedule in integer ticks of 1/scale s; each edge's activity runs as flat arrays."""
+
+    scale: int
+    horizon: int  # period (periodic) or end of the finite part, ticks
+    periodic: bool
+    n: int
+    edges: tuple[tuple[int, int], ...]  # edge index -> (i, j) as node indices
+    run_edge: np.ndarray  # per run: edge index (runs sorted by edge, then start)
+    run_s: np.ndarray
+    run_e: np.ndarray
+    run_cum: np.ndarray  # active ticks of the edge before this run
+    run_key: np.ndarray  # run_edge * (horizon + 1) + run_s, sorted
+    active: np.ndarray  # per edge: active ticks in one pass of the slots
+    in_tail: np.ndarray  # per edge: whether the tail graph holds it (finite schedules)
+
+
+def _grid(schedule: Schedule, scale: int) -> _Grid:
+    index = schedule.index
     starts, ends, t = [], [], 0
-    for d in durations:
+    for slot in schedule.slots:
+        ticks = slot.duration_s * scale
+        if ticks.denominator != 1:
+            raise AssertionError("scale does not make every duration an integer")
         starts.append(t)
-        t += int(d * scale)
+        t += int(ticks)
         ends.append(t)
-    runs_s: dict[Edge, list[int]] = {}
-    runs_e: dict[Edge, list[int]] = {}
+    tail = schedule.tail.edges if schedule.tail is not None else frozenset()
+    edge_list = sorted(schedule.union_edges)
+    eidx = {e: k for k, e in enumerate(edge_list)}
+    runs: list[list[list[int]]] = [[] for _ in edge_list]
     for k, slot in enumerate(schedule.slots):
         for e in slot.graph.edges:
-            rs, re_ = runs_s.setdefault(e, []), runs_e.setdefault(e, [])
-            if re_ and re_[-1] == starts[k]:
-                re_[-1] = ends[k]  # merge with the previous run
+            r = runs[eidx[e]]
+            if r and r[-1][1] == starts[k]:
+                r[-1][1] = ends[k]  # merge with the previous run
             else:
-                rs.append(starts[k])
-                re_.append(ends[k])
-    runs: dict[Edge, tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]] = {}
-    active: dict[Edge, int] = {}
-    for e, rs in runs_s.items():
-        re_ = runs_e[e]
-        cum, acc = [], 0
-        for a, b in zip(rs, re_, strict=True):
-            cum.append(acc)
+                r.append([starts[k], ends[k]])
+    if (len(edge_list) + 1) * (4 * t + 4) ** 2 >= 2**62:
+        raise ValueError(
+            "the schedule's durations need more than 64-bit integer ticks; "
+            "use durations with fewer decimal places"
+        )
+    r_edge, r_s, r_e, r_cum = [], [], [], []
+    active = np.zeros(len(edge_list), dtype=np.int64)
+    for k, r in enumerate(runs):
+        acc = 0
+        for a, b in r:
+            r_edge.append(k)
+            r_s.append(a)
+            r_e.append(b)
+            r_cum.append(acc)
             acc += b - a
-        runs[e] = (tuple(rs), tuple(re_), tuple(cum))
-        active[e] = acc
-    tail = schedule.tail.edges if schedule.tail is not None else frozenset()
-    return _Ticks(scale, tuple(starts), tuple(ends), t, runs, active, tail, schedule.periodic)
+        active[k] = acc
+    run_edge = np.array(r_edge, dtype=np.int64)
+    run_s = np.array(r_s, dtype=np.int64)
+    return _Grid(
+        scale=scale,
+        horizon=t,
+        periodic=schedule.periodic,
+        n=schedule.n,
+        edges=tuple((index[i], index[j]) for i, j in edge_list),
+        run_edge=run_edge,
+        run_s=run_s,
+        run_e=np.array(r_e, dtype=np.int64),
+        run_cum=np.array(r_cum, dtype=np.int64),
+        run_key=run_edge * (t + 1) + run_s,
+        active=active,
+        in_tail=np.array([e in tail for e in edge_list], dtype=bool),
+    )
 
 
-def _cumulative(tk: _Ticks, e: Edge, x: int) -> int:
-    """∫_0^x A_e in ticks (x ≥ 0)."""
-    horizon = tk.horizon
-    base = 0
-    if tk.periodic:
-        q, x = divmod(x, horizon)
-        base = q * tk.active.get(e, 0)
-    elif x > horizon:
-        extra = x - horizon
-        return tk.active.get(e, 0) + (extra if e in tk.tail else 0)
-    r = tk.runs.get(e)
-    if r is None:
+def _cumulative(g: _Grid, e: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """∫_0^x A_e in ticks, vectorised over (edge index, x ≥ 0) pairs."""
+    H = g.horizon
+    if g.periodic:
+        q, r = np.divmod(x, H)
+        base = q * g.active[e]
+    else:
+        r = np.minimum(x, H)
+        base = np.where(g.in_tail[e], np.maximum(x - H, 0), 0)
+    pos = np.searchsorted(g.run_key, e * (H + 1) + r, side="right") - 1
+    safe = np.maximum(pos, 0)
+    valid = (pos >= 0) & (g.run_edge[safe] == e) if len(g.run_edge) else np.zeros_like(e, bool)
+    if not len(g.run_edge):
         return base
-    rs, re_, cum = r
-    k = bisect.bisect_right(rs, x) - 1
-    if k < 0:
-        return base
-    return base + cum[k] + min(x, re_[k]) - rs[k]
+    local = g.run_cum[safe] + np.minimum(r, g.run_e[safe]) - g.run_s[safe]
+    return base + np.where(valid, local, 0)
 
 
-def _good_intervals(
-    tk: _Ticks, e: Edge, T: int, delta: int, lo: int, hi: int
-) -> list[tuple[int, int]]:
-    """Maximal non-degenerate intervals of t ∈ [lo, hi] with w_e(t) ≥ δ (integer ends)."""
-    bounds: set[int] = {lo, hi}
-    horizon = tk.horizon
-    r = tk.runs.get(e)
-    pts: list[int] = []
-    if r is not None:
-        pts.extend(r[0])
-        pts.extend(r[1])
-    if not tk.periodic:
-        pts.append(horizon)
-    for p in pts:
-        for c in (p, p - T):
-            if tk.periodic:
-                c %= horizon
-                for cc in (c, c + horizon):
-                    if lo <= cc <= hi:
-                        bounds.add(cc)
-            elif lo <= c <= hi:
-                bounds.add(c)
-    xs = sorted(bounds)
-    ws = [_cumulative(tk, e, x + T) - _cumulative(tk, e, x) for x in xs]
-    out: list[tuple[int, int]] = []
-    cur: list[int] | None = None
-    for k in range(len(xs) - 1):
-        x0, x1, w0, w1 = xs[k], xs[k + 1], ws[k], ws[k + 1]
-        if w0 >= delta and w1 >= delta:
-            a, b = x0, x1
-        elif w0 >= delta:  # falling through δ
-            a, b = x0, x0 + _cross(x0, x1, w0, w1, delta)
-        elif w1 >= delta:  # rising through δ
-            a, b = x0 + _cross(x0, x1, w0, w1, delta), x1
-        else:
-            if cur is not None:
-                out.append((cur[0], cur[1]))
-                cur = None
-            continue
-        if cur is not None and cur[1] == a:
-            cur[1] = b
-        else:
-            if cur is not None:
-                out.append((cur[0], cur[1]))
-            cur = [a, b]
-        if b < x1:  # the good piece ends inside this segment
-            out.append((cur[0], cur[1]))
-            cur = None
-    if cur is not None:
-        out.append((cur[0], cur[1]))
-    return [(a, b) for a, b in out if b > a]
+@dataclass(frozen=True)
+class _Profiles:
+    """Every edge's w_e(t) = ∫_t^{t+T} A_e on t ∈ [0, horizon], as linear segments."""
+
+    T: int
+    edge: np.ndarray
+    x0: np.ndarray
+    x1: np.ndarray
+    w0: np.ndarray
+    w1: np.ndarray
 
 
-def _cross(x0: int, x1: int, w0: int, w1: int, delta: int) -> int:
-    """Offset from x0 where the line through (x0, w0), (x1, w1) reaches δ (exact integer)."""
-    num = (delta - w0) * (x1 - x0)
-    den = w1 - w0
-    q, rem = divmod(num, den)
-    if rem:
-        raise AssertionError("edge integral crossing off the tick grid")  # cannot happen
-    return q
+def _profiles(g: _Grid, T: int) -> _Profiles:
+    H = g.horizon
+    m = len(g.edges)
+    all_edges = np.arange(m, dtype=np.int64)
+    cand_e = [np.repeat(all_edges, 2)]
+    cand_x = [np.tile(np.array([0, H], dtype=np.int64), m)]
+    for pts in (g.run_s, g.run_e):
+        for shift in (0, T):
+            x = pts - shift
+            x = np.mod(x, H) if g.periodic else x
+            cand_e.append(g.run_edge)
+            cand_x.append(x)
+    if not g.periodic:  # the tail starts at H for every edge
+        cand_e.append(all_edges)
+        cand_x.append(np.full(m, H - T, dtype=np.int64))
+    e = np.concatenate(cand_e)
+    x = np.concatenate(cand_x)
+    keep = (x >= 0) & (x <= H)
+    key = np.unique(e[keep] * (H + 1) + x[keep])
+    e, x = np.divmod(key, H + 1)
+    w = _cumulative(g, e, x + T) - _cumulative(g, e, x)
+    same = e[1:] == e[:-1]
+    return _Profiles(T, e[:-1][same], x[:-1][same], x[1:][same], w[:-1][same], w[1:][same])
+
+
+def _good_intervals(p: _Profiles, delta: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Maximal non-degenerate intervals [a, b] of window starts where w_e ≥ δ, all edges.
+
+    Returns ``(edge, a, b)`` arrays. A crossing of the integer level δ by a segment of slope
+    ±1 with integer ends is an integer: the divisions below are exact.
+    """
+    x0, x1, w0, w1 = p.x0, p.x1, p.w0, p.w1
+    g0, g1 = w0 >= delta, w1 >= delta
+    keep = g0 | g1
+    dx = x1 - x0
+    dw = np.where(w1 != w0, w1 - w0, 1)
+    a = np.where(g0, x0, x1 - (w1 - delta) * dx // dw)
+    b = np.where(g1, x1, x0 + (delta - w0) * dx // dw)
+    e, a, b = p.edge[keep], a[keep], b[keep]
+    if not len(e):
+        return e, a, b
+    # Merge pieces of the same edge that touch (segments are ordered by edge, then x).
+    start = np.ones(len(e), dtype=bool)
+    start[1:] = (e[1:] != e[:-1]) | (a[1:] != b[:-1])
+    first = np.flatnonzero(start)
+    last = np.append(first[1:] - 1, len(e) - 1)
+    e, a, b = e[first], a[first], b[last]
+    nondeg = b > a
+    return e[nondeg], a[nondeg], b[nondeg]
 
 
 # ------------------------------------------------------------------------------------ sweep
+
+
+class _Arborescence:
+    """A spanning arborescence of a changing edge set, repaired locally when an edge leaves.
+
+    Nodes are indices 0..n-1; edge (i, j) means i hears j (the tree edge j → i).
+    """
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.hears: list[set[int]] = [set() for _ in range(n)]
+        self.parent: list[int] = [-1] * n
+        self.children: list[set[int]] = [set() for _ in range(n)]
+        self.valid = False
+        self.orphans: list[int] = []
+        self.rebuilds = 0
+
+    def add(self, i: int, j: int) -> None:
+        self.hears[i].add(j)
+
+    def remove(self, i: int, j: int) -> None:
+        self.hears[i].discard(j)
+        if self.valid and self.parent[i] == j:
+            self.orphans.append(i)
+
+    def spans(self) -> bool:
+        """Whether the current edge set contains a spanning arborescence (kept in the tree)."""
+        if self.valid and not self.orphans:
+            return True
+        if self.valid and self._repair():
+            return True
+        return self._rebuild()
+
+    def _subtree(self, v: int) -> set[int]:
+        out, stack = {v}, [v]
+        while stack:
+            for c in self.children[stack.pop()]:
+                if c not in out:
+                    out.add(c)
+                    stack.append(c)
+        return out
+
+    def _repair(self) -> bool:
+        orphans = list(dict.fromkeys(self.orphans))
+        self.orphans = []
+        for o in orphans:
+            self.children[self.parent[o]].discard(o)
+            self.parent[o] = -1
+        detached: set[int] = set()
+        for o in orphans:
+            detached |= self._subtree(o)
+        pending = orphans
+        while pending:
+            still = []
+            for o in pending:
+                k = next((k for k in self.hears[o] if k not in detached), None)
+                if k is None:
+                    still.append(o)
+                    continue
+                self.parent[o] = k
+                self.children[k].add(o)
+                detached -= self._subtree(o)
+            if len(still) == len(pending):
+                self.valid = False
+                return False
+            pending = still
+        return True
+
+    def _rebuild(self) -> bool:
+        self.rebuilds += 1
+        self.orphans = []
+        edges = [(i, j) for i in range(self.n) for j in self.hears[i]]
+        _root, parent, unreached = spanning_tree(range(self.n), edges, best_root=False)
+        self.parent = [-1] * self.n
+        self.children = [set() for _ in range(self.n)]
+        for i, j in parent.items():
+            self.parent[i] = j
+            self.children[j].add(i)
+        self.valid = not unreached
+        return self.valid
 
 
 @dataclass(frozen=True)
@@ -303,61 +412,65 @@ class _Sweep:
     holds: bool
     failing: tuple[int, int] | None  # open interval (a, b) of window starts, ticks
     tested: int
+    scale: int
 
 
-def _sweep(schedule: Schedule, T: Fraction, delta: Fraction) -> tuple[_Sweep, _Ticks]:
-    tk = _to_ticks(schedule, (T, delta))
-    Ti, di = int(T * tk.scale), int(delta * tk.scale)
-    nodes = list(schedule.vehicle_ids)
-    if len(nodes) == 1:
-        return _Sweep(True, None, 0), tk
-    hi = tk.horizon
-    events: dict[int, tuple[list[Edge], list[Edge]]] = {}
-    for e in sorted(set(tk.runs) | set(tk.tail)):
-        for a, b in _good_intervals(tk, e, Ti, di, 0, hi):
-            events.setdefault(a, ([], []))[0].append(e)
-            events.setdefault(b, ([], []))[1].append(e)
-    times = sorted(events)
-    if not times or times[0] > 0:
+def _sweep_profiles(g: _Grid, p: _Profiles, delta: int) -> _Sweep:
+    H = g.horizon
+    if g.n == 1:
+        return _Sweep(True, None, 0, g.scale)
+    e, a, b = _good_intervals(p, delta)
+    k = len(e)
+    times = np.concatenate([b, a])
+    edges = np.concatenate([e, e])
+    adds = np.concatenate([np.zeros(k, dtype=bool), np.ones(k, dtype=bool)])
+    order = np.argsort(times, kind="stable")
+    t_list = times[order].tolist()
+    e_list = edges[order].tolist()
+    add_list = adds[order].tolist()
+    if not t_list or t_list[0] > 0:
         # No edge is good right after t = 0: the empty graph fails (n > 1).
-        return _Sweep(False, (0, times[0] if times else hi), 1), tk
-    current: set[Edge] = set()
-    parent: dict[int, int] | None = None
-    removed_since_check = True
+        return _Sweep(False, (0, t_list[0] if t_list else H), 1, g.scale)
+    tree = _Arborescence(g.n)
+    pairs = g.edges
+    removed = True
     tested = 0
-    for k, x in enumerate(times):
-        adds, removes = events[x]
-        for e in removes:
-            current.discard(e)
-            if parent is not None and parent.get(e[0]) == e[1]:
-                parent = None
-        if removes:
-            removed_since_check = True
-        for e in adds:
-            current.add(e)
-        nxt = times[k + 1] if k + 1 < len(times) else hi
-        if x >= hi or nxt <= x:
+    m = len(t_list)
+    q = 0
+    while q < m:
+        x = t_list[q]
+        while q < m and t_list[q] == x:
+            i, j = pairs[e_list[q]]
+            if add_list[q]:
+                tree.add(i, j)
+            else:
+                tree.remove(i, j)
+                removed = True
+            q += 1
+        nxt = t_list[q] if q < m else H
+        if x >= H or nxt <= x or not removed:
             continue
-        if removed_since_check:
-            tested += 1
-            if parent is None:
-                _root, p, unreached = spanning_tree(nodes, current)
-                if unreached:
-                    return _Sweep(False, (x, nxt), tested), tk
-                parent = p
-            removed_since_check = False
-    if not tk.periodic:
+        tested += 1
+        if not tree.spans():
+            return _Sweep(False, (x, nxt), tested, g.scale)
+        removed = False
+    if not g.periodic:
         # Every window starting at or after the end of the finite part lies in the tail.
         tested += 1
-        tail_edges = tk.tail if Ti >= di else frozenset()
-        _root, _p, unreached = spanning_tree(nodes, tail_edges)
-        if unreached:
-            return _Sweep(False, (hi, hi + 1), tested), tk
-    return _Sweep(True, None, tested), tk
+        tail = [pairs[k] for k in np.flatnonzero(g.in_tail)] if delta <= p.T else []
+        if spanning_tree(range(g.n), tail, best_root=False)[2]:
+            return _Sweep(False, (H, H + 1), tested, g.scale)
+    return _Sweep(True, None, tested, g.scale)
+
+
+def _sweep(schedule: Schedule, T: Fraction, delta: Fraction) -> _Sweep:
+    scale = _lcm_den([*(s.duration_s for s in schedule.slots), T, delta])
+    g = _grid(schedule, scale)
+    return _sweep_profiles(g, _profiles(g, int(T * scale)), int(delta * scale))
 
 
 def _holds(schedule: Schedule, T: Fraction, delta: Fraction) -> bool:
-    return _sweep(schedule, T, delta)[0].holds
+    return _sweep(schedule, T, delta).holds
 
 
 def _witness(schedule: Schedule, t: Fraction, T: Fraction, delta: Fraction) -> Witness:
@@ -384,31 +497,50 @@ def _exact(x: Fraction | int | float | str) -> Fraction:
     return Fraction(x)
 
 
-def max_delta(schedule: Schedule, T_s: Fraction | float | str) -> tuple[Fraction, Fraction | None]:
+def _analysis(schedule: Schedule, T: Fraction, *dens: int) -> tuple[_Grid, _Profiles, int]:
+    """Grid and edge profiles for window T, fine enough for δ* (and the given denominators).
+
+    Returns ``(grid, profiles, h_ticks)`` where h = 1/(2·lcm(durations, T)) is the grid on which
+    δ* and the margin's vertices lie, and h_ticks (a multiple of 4) is h in grid ticks.
+    """
+    base = 2 * _lcm_den([*(s.duration_s for s in schedule.slots), T])
+    scale = math.lcm(4 * base, *dens)
+    g = _grid(schedule, scale)
+    return g, _profiles(g, int(T * scale)), scale // base
+
+
+def _delta_star(schedule: Schedule, g: _Grid, p: _Profiles, h_ticks: int) -> tuple[int, Fraction]:
+    """δ* in units of h, and a window start where the margin equals it."""
+    kmax = p.T // h_ticks
+    if _sweep_profiles(g, p, kmax * h_ticks).holds:
+        lo = kmax
+    elif not _sweep_profiles(g, p, h_ticks).holds:
+        lo = 0
+    else:
+        lo, hi = 1, kmax
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if _sweep_profiles(g, p, mid * h_ticks).holds:
+                lo = mid
+            else:
+                hi = mid
+    return lo, _worst_window(schedule, g, p, lo, h_ticks)
+
+
+def max_delta(schedule: Schedule, T_s: Fraction | float | str) -> tuple[Fraction, Fraction]:
     """Largest δ for which Assumption 3 holds with window T, and a window where it is attained.
 
-    Returns ``(delta_star, worst_window_start)``; ``(0, t)`` with a window that has no
-    spanning tree at all when no δ > 0 works.
+    δ* is a multiple of h = 1/(2·lcm of the denominators of the durations and T), found by exact
+    bisection over those multiples. Returns ``(delta_star, worst_window_start)``, where the
+    margin (:func:`window_margin`) of the window equals δ*; δ* = 0 when some window has no
+    spanning tree at all.
     """
     T = _exact(T_s)
     if T <= 0:
         raise ValueError(f"T must be > 0, got {T}")
-    # δ* is a multiple of 1/(2·scale): bisect over those integers in [0, 2·scale·T].
-    base = _lcm_den([*(s.duration_s for s in schedule.slots), T]) * 2
-    lo, hi = 0, int(T * base)  # holds at lo/base (vacuous at 0), test upward
-    if _holds(schedule, T, T):
-        return T, _worst_window(schedule, T, T, base)
-    if not _holds(schedule, T, Fraction(1, base)):
-        return Fraction(0), _worst_window(schedule, T, Fraction(0), base)
-    lo = 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if _holds(schedule, T, Fraction(mid, base)):
-            lo = mid
-        else:
-            hi = mid
-    delta_star = Fraction(lo, base)
-    return delta_star, _worst_window(schedule, T, delta_star, base)
+    g, p, h_ticks = _analysis(schedule, T)
+    k, worst = _delta_star(schedule, g, p, h_ticks)
+    return Fraction(k * h_ticks, g.scale), worst
 
 
 def window_margin(
@@ -425,38 +557,40 @@ def window_margin(
     lo, hi = -1, len(values) - 1  # largest k with a tree among edges >= values[k]
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if spanning_tree(nodes, [e for e, v in w.items() if v >= values[mid]])[2]:
+        good = [e for e, v in w.items() if v >= values[mid]]
+        if spanning_tree(nodes, good, best_root=False)[2]:
             hi = mid - 1
         else:
             lo = mid
     return values[lo] if lo >= 0 else Fraction(0)
 
 
-def _worst_window(schedule: Schedule, T: Fraction, delta_star: Fraction, base: int) -> Fraction:
-    """A window start t with window_margin(t) = δ* exactly.
+def _worst_window(
+    schedule: Schedule, g: _Grid, p: _Profiles, k_star: int, h_ticks: int
+) -> Fraction:
+    """A window start t with window_margin(t) = δ* = k_star·h exactly.
 
     The margin β(t) is continuous and piecewise linear with slopes in {−1, 0, 1}, vertices on
-    the grid h = 1/base and vertex values on that grid. The set {β < δ* + h/4} therefore lies
-    within h/4 of points where β = δ*, one of which is a grid point; the first failing interval
-    of the sweep at δ* + h/4 brackets it, and the grid points around it are evaluated exactly.
+    the grid h and vertex values on that grid. The set {β < δ* + h/4} therefore lies within
+    h/4 of points where β = δ*, one of which is a grid point; the first failing interval of the
+    sweep at δ* + h/4 brackets it, and the grid points around it are evaluated exactly.
     """
-    h = Fraction(1, base)
-    sw, tk = _sweep(schedule, T, delta_star + h / 4)
+    sw = _sweep_profiles(g, p, k_star * h_ticks + h_ticks // 4)
     if sw.failing is None:  # pragma: no cover - δ* + h/4 must fail by maximality of δ*
         raise AssertionError("δ* is not maximal")
-    a = Fraction(sw.failing[0], tk.scale)
-    b = Fraction(sw.failing[1], tk.scale)
+    T = Fraction(p.T, g.scale)
+    h = Fraction(h_ticks, g.scale)
+    a = Fraction(sw.failing[0], g.scale)
+    b = Fraction(sw.failing[1], g.scale)
     candidates = {(a + b) / 2}
     k = math.floor((a - h) / h)
     while k * h <= b + h:
         candidates.add(k * h)
         k += 1
     if schedule.periodic:
-        P = schedule.period_s
-        candidates = {c % P for c in candidates}
+        candidates = {c % schedule.period_s for c in candidates}
     candidates = {c for c in candidates if c >= 0}
-    best = min(sorted(candidates), key=lambda c: window_margin(schedule, c, T))
-    return best
+    return min(sorted(candidates), key=lambda c: window_margin(schedule, c, T))
 
 
 def min_window(schedule: Schedule, delta_s: Fraction | float | str) -> Fraction | None:
@@ -489,14 +623,20 @@ def min_window(schedule: Schedule, delta_s: Fraction | float | str) -> Fraction 
             return None
         upper = schedule.period_s + delta
     base = _lcm_den([*(s.duration_s for s in schedule.slots), delta, upper]) * 2
-    lo, hi = int(delta * base), int(upper * base)  # T ∈ [δ, upper]
-    if not _holds(schedule, Fraction(hi, base), delta):  # pragma: no cover - by construction
+    g = _grid(schedule, base)
+    d = int(delta * base)
+
+    def holds(T_ticks: int) -> bool:
+        return _sweep_profiles(g, _profiles(g, T_ticks), d).holds
+
+    lo, hi = d, int(upper * base)  # T ∈ [δ, upper], in ticks of 1/base
+    if not holds(hi):  # pragma: no cover - by construction
         raise AssertionError("upper bound for T_min does not hold")
-    if _holds(schedule, Fraction(lo, base), delta):
+    if holds(lo):
         return Fraction(lo, base)
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if _holds(schedule, Fraction(mid, base), delta):
+        if holds(mid):
             hi = mid
         else:
             lo = mid
@@ -530,17 +670,18 @@ def check_assumption3(
         raise ValueError(f"T must be > 0, got {T}")
     if delta <= 0:
         raise ValueError(f"delta must be > 0, got {delta}")
-    sw, tk = _sweep(schedule, T, delta)
-    delta_star, worst = max_delta(schedule, T)
+    g, p, h_ticks = _analysis(schedule, T, delta.denominator)
+    sw = _sweep_profiles(g, p, int(delta * g.scale))
+    k_star, worst = _delta_star(schedule, g, p, h_ticks)
+    delta_star = Fraction(k_star * h_ticks, g.scale)
     if sw.holds:
-        assert worst is not None
         witness = _witness(schedule, worst, T, delta)
         return Assumption3Result(True, T, delta, delta_star, witness, None, None, None, sw.tested)
     assert sw.failing is not None
     a, b = sw.failing
-    sample = Fraction(a + b, 2 * tk.scale)
+    sample = Fraction(a + b, 2 * g.scale)
     counter = _witness(schedule, sample, T, delta)
-    interval = (Fraction(a, tk.scale), Fraction(b, tk.scale))
+    interval = (Fraction(a, g.scale), Fraction(b, g.scale))
     return Assumption3Result(
         False, T, delta, delta_star, None, interval[0], interval, counter, sw.tested
     )

@@ -224,3 +224,34 @@ def test_bad_arguments() -> None:
         check_assumption3(sched, 0, Fraction(1, 100))
     with pytest.raises(ValueError):
         min_window(sched, -1)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_local_tree_repair_agrees_with_full_search(seed: int, monkeypatch) -> None:
+    """Large random schedules: the sweep's local repair gives the same verdicts and failing
+    intervals as a full spanning-tree search at every tested interval."""
+    import random
+
+    from tcpf_gcs.theory import assumption3 as a3
+
+    rng = random.Random(seed)
+    n = rng.randint(20, 60)
+    ids = list(range(1, n + 1))
+    slots = []
+    for k in range(rng.randint(50, 200)):
+        edges = {((k + 1) % n + 1, k % n + 1)}
+        for _ in range(rng.randint(0, 6)):
+            i, j = rng.sample(ids, 2)
+            edges.add((i, j))
+        slots.append((sorted(edges), Fraction(rng.randint(1, 5), 100)))
+    sched = Schedule.from_edge_lists(ids, slots)
+    delta = Fraction(rng.randint(1, 4), 100)
+    t_min = min_window(sched, delta)
+    assert t_min is not None
+    cases = [(t_min, delta), (t_min - Fraction(1, 200), delta), (t_min * 2, delta * 3)]
+    fast = [a3._sweep(sched, T, d) for T, d in cases]
+    monkeypatch.setattr(a3._Arborescence, "_repair", lambda self: False)
+    slow = [a3._sweep(sched, T, d) for T, d in cases]
+    for f, s in zip(fast, slow, strict=True):
+        assert (f.holds, f.failing) == (s.holds, s.failing)
+    assert fast[0].holds and not fast[1].holds
