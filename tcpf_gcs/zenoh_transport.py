@@ -518,6 +518,7 @@ class FleetSession:
         self._streams: dict[tuple[int, int], _Stream] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._keys: dict[tuple[Any, ...], str] = {}
+        self._routes: dict[str, tuple[int | None, str]] = {}
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
         self._queryables: dict[int, zenoh.Queryable[None]] = {}
         # Commands answered later through a Future: the session owns each query (and its
@@ -757,7 +758,11 @@ class FleetSession:
         if sample.kind != zenoh.SampleKind.PUT:
             self._drop(DropReason.FOREIGN_KEY, f"{key}: a DELETE sample")
             return
-        route = parse_data_key(self._prefix, key)
+        route = self._routes.get(key)
+        if route is None:
+            route = parse_data_key(self._prefix, key)
+            if route is not None:  # valid keys are few (255 vehicles x 5 topics + mission)
+                self._routes[key] = route
         if route is None:
             self._drop(DropReason.FOREIGN_KEY, f"{key}: not a tcpf data key")
             return

@@ -10,6 +10,8 @@ import json
 import math
 import os
 import random
+import shutil
+import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -54,7 +56,7 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
 @pytest.fixture(scope="module")
 def plan() -> PortPlan:
     # A random block, so that concurrent test runs on this host rarely race for one.
-    return find_free_plan(0, n_zenoh=4, start=1000 + 300 * random.randrange(120))
+    return find_free_plan(0, n_zenoh=5, start=1000 + 300 * random.randrange(120))
 
 
 @pytest.fixture(scope="module")
@@ -471,6 +473,102 @@ def test_user_password_authentication(plan, tmp_path: Path) -> None:
         router_child.stop()
 
 
+def _make_certificates(d: Path) -> None:
+    """A CA, a server certificate for 127.0.0.1 and a client certificate (EC P-256)."""
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=30)
+
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run(
+        "req",
+        "-x509",
+        *ec,
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=tcpf-test-ca",
+    )
+    (d / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    for name in ("server", "client"):
+        run("req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}")
+        run(
+            "x509",
+            "-req",
+            "-in",
+            f"{name}.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            f"{name}.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "san.ext",
+        )
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make certificates")
+def test_mutual_tls_from_json5_files(plan, tmp_path: Path) -> None:
+    _make_certificates(tmp_path)
+    port = plan.zenoh(2)
+    router_file = tmp_path / "router.json5"
+    router_file.write_text(
+        "{\n"
+        f"  listen: {{ endpoints: ['tls/127.0.0.1:{port}'] }},\n"
+        "  transport: { link: { tls: {\n"
+        f"    listen_certificate: '{tmp_path}/server.pem',\n"
+        f"    listen_private_key: '{tmp_path}/server.key',\n"
+        f"    root_ca_certificate: '{tmp_path}/ca.pem',\n"
+        "    enable_mtls: true,\n"
+        "  } } },\n"
+        "}\n"
+    )
+    client_file = tmp_path / "client.json5"
+    client_file.write_text(
+        "{\n"
+        f"  mode: 'client', connect: {{ endpoints: ['tls/127.0.0.1:{port}'] }},\n"
+        "  transport: { link: { tls: {\n"
+        f"    root_ca_certificate: '{tmp_path}/ca.pem',\n"
+        f"    connect_certificate: '{tmp_path}/client.pem',\n"
+        f"    connect_private_key: '{tmp_path}/client.key',\n"
+        "    enable_mtls: true,\n"
+        "  } } },\n"
+        "}\n"
+    )
+    router_settings = ZenohSettings.from_file(router_file, base=ZenohSettings.loopback_router(port))
+    router_child = Child(FLEET, router_settings, (1,))
+    try:
+        assert router_child.ready, router_child.error
+        assert _listening(router_child.pid) == {("127.0.0.1", port)}
+        router_child.call("stream", 100.0)
+        with FleetSession(FLEET, ZenohSettings.from_file(client_file)) as session:
+            got = threading.Event()
+            session.on(Coord, lambda rx: rx.header.sender_id == 1 and got.set())
+            assert got.wait(10.0)
+            assert session.command([1], Command.arm())[1].ok
+        no_certificate = tmp_path / "intruder.json5"
+        no_certificate.write_text(
+            f"{{ mode: 'client', connect: {{ endpoints: ['tls/127.0.0.1:{port}'] }},\n"
+            f"  transport: {{ link: {{ tls: {{ root_ca_certificate: '{tmp_path}/ca.pem' }} }} }} }}"
+        )
+        for intruder in (
+            ZenohSettings.from_file(no_certificate),
+            ZenohSettings.loopback_client(port),  # plain TCP to a TLS listener
+        ):
+            with pytest.raises(TransportError, match="cannot open"):
+                FleetSession(FLEET, intruder)
+    finally:
+        router_child.stop()
+
+
 # --------------------------------------------------------------------------------------------
 # Lifecycle and settings
 
@@ -487,6 +585,30 @@ def test_close_leaves_no_token_or_thread_behind(router, plan) -> None:
         assert router.wait_gone([50], 10.0)
     finally:
         child.stop()
+
+
+def test_clients_reconnect_when_the_router_restarts(plan) -> None:
+    port = plan.zenoh(4)
+    children = [Child(FLEET, ZenohSettings.loopback_router(port))]
+    try:
+        assert children[0].ready, children[0].error
+        children.append(Child(FLEET, ZenohSettings.loopback_client(port), (8,)))
+        assert children[1].ready, children[1].error
+        children[1].call("stream", 100.0)
+        with FleetSession(FLEET, ZenohSettings.loopback_client(port)) as session:
+            seqs: list[int] = []
+            session.on(Coord, lambda rx: seqs.append(rx.header.seq))
+            assert wait_until(lambda: len(seqs) >= 10)
+            children[0].kill()
+            children[0] = Child(FLEET, ZenohSettings.loopback_router(port))  # same port
+            assert children[0].ready, children[0].error
+            mark = len(seqs)
+            assert wait_until(lambda: len(seqs) >= mark + 10, timeout_s=20.0)
+            assert seqs == sorted(set(seqs))  # the stream resumed, in order, no duplicates
+            assert session.counters().replayed == 0
+    finally:
+        for child in children:
+            child.stop()
 
 
 def test_bad_handler_results_and_use_after_close(router, plan) -> None:
