@@ -37,6 +37,8 @@ os.environ["MAVLINK20"] = "1"  # must precede any pymavlink import (DESIGN §5)
 
 import errno
 import hashlib
+import heapq
+import inspect
 import logging
 import math
 import socket
@@ -44,15 +46,14 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles.autopilot import SetpointResult
 from sim_vehicles.parameters import ParamSetResult
 from sim_vehicles.px4 import FlightMode, MainMode, MavResult, base_mode_flags
-from sim_vehicles.rotations import quat_to_euler
-from sim_vehicles.vehicle import SimVehicle, TelemetrySnapshot
+from sim_vehicles.vehicle import SimVehicle, TelemetryView
 from tcpf_gcs.frames import Geodetic
 from tcpf_gcs.ports import PortInUseError, VehiclePorts
 from tcpf_gcs.setpoints import AttitudeMask, AttitudeTarget, PositionTarget
@@ -150,6 +151,7 @@ _SENSORS = (
 _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
 _MAX_DATAGRAMS_PER_SERVICE = 256
+_DATAGRAM_BYTES = 1400
 _SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _NAN = float("nan")
 
@@ -303,6 +305,10 @@ class _Link:
         self.sock = sock
         self.default_remote = default_remote
         self.peers: dict[Address, float] = {}
+        self._dests: list[Address] | None = None
+        self.out: list[bytes] = []
+        self.out_len = 0
+        self.out_frames = 0
         self.mav = mavlink.MAVLink(None, sysid, COMPONENT_ID)
         self.mav.robust_parsing = False
         self.signing = signing
@@ -320,9 +326,147 @@ class _Link:
         self.phase = phase
 
     def destinations(self) -> list[Address]:
-        out = [self.default_remote]
-        out.extend(a for a in self.peers if a != self.default_remote)
-        return out
+        """The default remote, then every learned peer (cached until peers change)."""
+        if self._dests is None:
+            self._dests = [self.default_remote]
+            self._dests.extend(a for a in self.peers if a != self.default_remote)
+        return self._dests
+
+    def touch(self, addr: Address, unix_now: float) -> None:
+        """Record traffic from ``addr`` (a new peer starts receiving the streams)."""
+        if addr not in self.peers:
+            self._dests = None
+        self.peers[addr] = unix_now
+
+    def forget(self, addr: Address) -> None:
+        """Stop streaming to a learned peer."""
+        del self.peers[addr]
+        self._dests = None
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIG_PREFIX = struct.Struct("<BQ")
+_crc16 = getattr(mavlink, "mcrf4xx", None)
+
+
+def _x25(data: bytes) -> int:
+    if _crc16 is not None:
+        return _crc16(data, 0xFFFF)
+    return mavlink.x25crc(data).crc
+
+
+@dataclass(frozen=True)
+class _WireSpec:
+    msg_id: int
+    crc_extra: int
+    packer: struct.Struct
+    fields: tuple[tuple[str, int], ...]
+    """(name, array length) in wire order."""
+    arg_index: tuple[int, ...]
+    """For each wire field, its position among the constructor arguments."""
+    direct: bool
+    """Wire order = constructor order and no arrays: the arguments pack as they are."""
+    defaults: tuple[Any, ...]
+    """Constructor defaults (extension fields), aligned with the declared fields."""
+
+
+_WIRE: dict[type, _WireSpec | None] = {}
+
+
+class _Out(NamedTuple):
+    """A telemetry message as (pymavlink class, constructor arguments): no object built."""
+
+    cls: type
+    args: tuple[Any, ...]
+
+    def get_type(self) -> str:
+        return str(self.cls.msgname)
+
+
+def _wire_spec(cls: type) -> _WireSpec | None:
+    """How to serialise a pymavlink message class without its per-message overhead.
+
+    ``None`` for classes with character arrays (those go through pymavlink's own pack).
+    """
+    if cls in _WIRE:
+        return _WIRE[cls]
+    spec: _WireSpec | None = None
+    fmt = cls.unpacker.format
+    if "s" not in fmt and "c" not in fmt:
+        declared = list(cls.fieldnames)
+        spec = _WireSpec(
+            msg_id=cls.id,
+            crc_extra=cls.crc_extra,
+            packer=cls.unpacker,
+            fields=tuple(zip(cls.ordered_fieldnames, cls.lengths, strict=True)),
+            arg_index=tuple(declared.index(n) for n in cls.ordered_fieldnames),
+            direct=list(cls.ordered_fieldnames) == declared and all(n == 1 for n in cls.lengths),
+            defaults=tuple(inspect.signature(cls.__init__).parameters[n].default for n in declared),
+        )
+    _WIRE[cls] = spec
+    return spec
+
+
+def _frame(link: _Link, msg: Any) -> bytes:
+    """The MAVLink 2 frame of ``msg`` on ``link`` (sequence number and signature included).
+
+    Byte-for-byte what pymavlink's ``msg.pack(link.mav)`` produces, without its per-call
+    objects; messages with character arrays are delegated to pymavlink.
+    """
+    mav = link.mav
+    out = msg if isinstance(msg, _Out) else None
+    spec = _wire_spec(out.cls if out is not None else type(msg))
+    if spec is None:
+        if out is not None:
+            msg = out.cls(*out.args)
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return buf
+    values: list[Any] | tuple[Any, ...] = []
+    if out is not None and spec.direct:
+        values = out.args
+        if len(values) < len(spec.defaults):
+            values = values + spec.defaults[len(values) :]
+    elif out is not None:
+        values = []
+        args = out.args
+        if len(args) < len(spec.defaults):
+            args = args + spec.defaults[len(args) :]
+        for (_, n), k in zip(spec.fields, spec.arg_index, strict=True):
+            if n == 1:
+                values.append(args[k])
+            else:
+                values.extend(args[k][:n])
+    else:
+        for name, n in spec.fields:
+            v = getattr(msg, name)
+            if n == 1:
+                values.append(v)
+            else:
+                values.extend(v[:n])
+    payload = spec.packer.pack(*values).rstrip(b"\x00") or b"\x00"
+    signing = mav.signing
+    signed = signing.sign_outgoing
+    header = _HEADER.pack(
+        253,
+        len(payload),
+        mavlink.MAVLINK_IFLAG_SIGNED if signed else 0,
+        0,
+        mav.seq,
+        mav.srcSystem,
+        mav.srcComponent,
+        spec.msg_id & 0xFFFF,
+        spec.msg_id >> 16,
+    )
+    mav.seq = (mav.seq + 1) % 256
+    body = header + payload
+    buf = body + _CRC.pack(_x25(body[1:] + bytes((spec.crc_extra,))))
+    if signed:
+        buf += _SIG_PREFIX.pack(signing.link_id, signing.timestamp)[:7]
+        buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
+        signing.timestamp += 1
+    return buf
 
 
 # --------------------------------------------------------------------------- the endpoint
@@ -372,6 +516,8 @@ class MavlinkEndpoint:
         self.load_permille = 0
         """Main-loop load reported in SYS_STATUS (set by the host loop), 0..1000."""
         self._next_expiry = 0.0
+        self._schedule: list[tuple[float, int, str]] = []
+        self._schedule_dirty = True
         now = unix_clock()
         phase = (vehicle.instance * 0.6180339887) % 1.0
         socks: list[socket.socket] = []
@@ -428,7 +574,7 @@ class MavlinkEndpoint:
             mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: self._on_ignored,
             mavlink.MAVLINK_MSG_ID_RADIO_STATUS: self._on_ignored,
         }
-        self._builders: dict[str, Callable[[TelemetrySnapshot], Any]] = {
+        self._builders: dict[str, Callable[[TelemetryView], Any]] = {
             "HEARTBEAT": self._heartbeat,
             "SYS_STATUS": self._sys_status,
             "EXTENDED_SYS_STATE": self._extended_sys_state,
@@ -520,6 +666,8 @@ class MavlinkEndpoint:
         self._send_param_queue()
         self._send_events()
         self._send_streams()
+        for link in self.links:
+            self._flush(link)
 
     def service(self) -> None:
         """:meth:`poll` both sockets, then :meth:`send_due`."""
@@ -592,7 +740,7 @@ class MavlinkEndpoint:
                 c.unknown_message += 1
                 continue
             c.frames_in += 1
-            link.peers[addr] = unix_now
+            link.touch(addr, unix_now)
             handler = self._handlers.get(msg.get_msgId())
             if handler is None:
                 c.unhandled_message += 1
@@ -619,7 +767,7 @@ class MavlinkEndpoint:
             return
         limit = unix_now - self._peer_timeout
         for addr in [a for a, t in link.peers.items() if t < limit]:
-            del link.peers[addr]
+            link.forget(addr)
 
     def _for_us(self, target_system: int, target_component: int, *, broadcast: bool) -> bool:
         sys_ok = target_system == self.sysid or (broadcast and target_system == 0)
@@ -635,43 +783,79 @@ class MavlinkEndpoint:
     # ------------------------------------------------------------------ output
 
     def _send(self, link: _Link, msg: Any, dests: list[Address] | None = None) -> None:
+        """Frame ``msg``; send it to ``dests`` now, or queue it for all of the link's peers.
+
+        Queued frames are sent by :meth:`_flush` as few datagrams (several MAVLink frames
+        per datagram, at most ``_DATAGRAM_BYTES``), as PX4 does each loop iteration.
+        """
         try:
-            buf = msg.pack(link.mav)
-        except Exception:
+            buf = _frame(link, msg)
+        except Exception:  # a value out of a field's range: skip, count
             self._c.send_errors += 1
             log.exception("cannot pack %s", msg.get_type())
             return
-        link.mav.seq = (link.mav.seq + 1) % 256
+        if dests is None:
+            if link.out_len + len(buf) > _DATAGRAM_BYTES:
+                self._flush(link)
+            link.out.append(buf)
+            link.out_len += len(buf)
+            link.out_frames += 1
+            return
+        self._sendto(link, buf, dests, 1)
+
+    def _sendto(self, link: _Link, buf: bytes, dests: list[Address], frames: int) -> None:
         sock = link.sock
         c = self._c
-        for addr in dests if dests is not None else link.destinations():
+        for addr in dests:
             try:
                 sock.sendto(buf, addr)
-                c.messages_out += 1
+                c.messages_out += frames
             except OSError:
                 c.send_errors += 1
 
+    def _flush(self, link: _Link) -> None:
+        if link.out:
+            self._sendto(link, b"".join(link.out), link.destinations(), link.out_frames)
+            link.out.clear()
+            link.out_len = 0
+            link.out_frames = 0
+
+    def _rebuild_schedule(self, t: float) -> None:
+        heap: list[tuple[float, int, str]] = []
+        for li, link in enumerate(self.links):
+            for name, interval in link.interval_s.items():
+                due = link.next_due.get(name)
+                if due is None:
+                    due = link.next_due[name] = t + link.phase * interval
+                heap.append((due, li, name))
+        heapq.heapify(heap)
+        self._schedule = heap
+        self._schedule_dirty = False
+
     def _send_streams(self) -> None:
         t = self.vehicle.time_s
-        snap: TelemetrySnapshot | None = None
+        if self._schedule_dirty:
+            self._rebuild_schedule(t)
+        heap = self._schedule
+        horizon = t + 1e-9
+        if not heap or heap[0][0] > horizon:
+            return
+        view: TelemetryView | None = None
         built: dict[str, Any] = {}
-        for link in self.links:
-            nd = link.next_due
-            for name, interval in link.interval_s.items():
-                due = nd.get(name)
-                if due is None:
-                    nd[name] = t + link.phase * interval
-                    continue
-                if t + 1e-9 < due:
-                    continue
-                nd[name] = due + interval if t - due < interval else t + interval
-                if snap is None:
-                    snap = self.vehicle.telemetry()
-                msg = built.get(name)
-                if msg is None or name in ("TIMESYNC",):
-                    msg = self._builders[name](snap)
-                    built[name] = msg
-                self._send(link, msg)
+        links = self.links
+        while heap and heap[0][0] <= horizon:
+            due, li, name = heapq.heappop(heap)
+            link = links[li]
+            interval = link.interval_s[name]
+            nxt = due + interval if t - due < interval else t + interval
+            link.next_due[name] = nxt
+            heapq.heappush(heap, (nxt, li, name))
+            msg = built.get(name)
+            if msg is None:
+                if view is None:
+                    view = self.vehicle.telemetry_view()
+                msg = built[name] = self._builders[name](view)
+            self._send(link, msg)
 
     def _send_events(self) -> None:
         events = self.vehicle.drain_events()
@@ -692,141 +876,162 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ streams
 
-    def _heartbeat(self, s: TelemetrySnapshot) -> Any:
+    def _heartbeat(self, s: TelemetryView) -> Any:
         if s.armed:
             status = mavlink.MAV_STATE_CRITICAL if s.in_failsafe else mavlink.MAV_STATE_ACTIVE
         else:
             status = mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
-            base_mode_flags(s.flight_mode, s.armed),
-            s.custom_mode,
-            status,
-            3,
+        return _Out(
+            mavlink.MAVLink_heartbeat_message,
+            (
+                mavlink.MAV_TYPE_QUADROTOR,
+                mavlink.MAV_AUTOPILOT_PX4,
+                base_mode_flags(s.flight_mode, s.armed),
+                s.custom_mode,
+                status,
+                3,
+            ),
         )
 
-    def _sys_status(self, s: TelemetrySnapshot) -> Any:
+    def _sys_status(self, s: TelemetryView) -> Any:
         c = self._c
         present = _SENSORS | _PREARM
         health = _SENSORS | (_PREARM if s.prearm_ok else 0)
         b = s.battery
-        return mavlink.MAVLink_sys_status_message(
-            present,
-            present,
-            health,
-            min(max(int(self.load_permille), 0), 1000),
-            min(int(b.voltage_v * 1000.0), 65534),
-            min(int(b.current_a * 100.0), 32767),
-            round(b.remaining * 100.0),
-            0,
-            min(c.malformed + c.truncated + c.bad_crc + c.unknown_message, 65535),
-            min(c.unsigned_rejected + c.bad_signature, 65535),
-            min(c.invalid_setpoint + c.unsupported_frame, 65535),
-            min(c.wrong_target, 65535),
-            min(c.handler_errors, 65535),
+        return _Out(
+            mavlink.MAVLink_sys_status_message,
+            (
+                present,
+                present,
+                health,
+                min(max(int(self.load_permille), 0), 1000),
+                min(int(b.voltage_v * 1000.0), 65534),
+                min(int(b.current_a * 100.0), 32767),
+                round(b.remaining * 100.0),
+                0,
+                min(c.malformed + c.truncated + c.bad_crc + c.unknown_message, 65535),
+                min(c.unsigned_rejected + c.bad_signature, 65535),
+                min(c.invalid_setpoint + c.unsupported_frame, 65535),
+                min(c.wrong_target, 65535),
+                min(c.handler_errors, 65535),
+            ),
         )
 
-    def _extended_sys_state(self, s: TelemetrySnapshot) -> Any:
-        return mavlink.MAVLink_extended_sys_state_message(
-            mavlink.MAV_VTOL_STATE_UNDEFINED, int(s.landed_state)
+    def _extended_sys_state(self, s: TelemetryView) -> Any:
+        return _Out(
+            mavlink.MAVLink_extended_sys_state_message,
+            (mavlink.MAV_VTOL_STATE_UNDEFINED, int(s.landed_state)),
         )
 
     @staticmethod
-    def _ms(s: TelemetrySnapshot) -> int:
+    def _ms(s: TelemetryView) -> int:
         return int(s.time_boot_s * 1000.0) & 0xFFFFFFFF
 
-    def _attitude(self, s: TelemetrySnapshot) -> Any:
+    def _attitude(self, s: TelemetryView) -> Any:
         r, p, y = s.euler_rad
         w = s.rates_frd_rad_s
-        return mavlink.MAVLink_attitude_message(self._ms(s), r, p, y, w[0], w[1], w[2])
+        return _Out(mavlink.MAVLink_attitude_message, (self._ms(s), r, p, y, w[0], w[1], w[2]))
 
-    def _attitude_quaternion(self, s: TelemetrySnapshot) -> Any:
+    def _attitude_quaternion(self, s: TelemetryView) -> Any:
         q = s.q_wxyz
         w = s.rates_frd_rad_s
-        return mavlink.MAVLink_attitude_quaternion_message(
-            self._ms(s), q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
+        return _Out(
+            mavlink.MAVLink_attitude_quaternion_message,
+            (self._ms(s), q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]),
         )
 
-    def _local_position_ned(self, s: TelemetrySnapshot) -> Any:
+    def _local_position_ned(self, s: TelemetryView) -> Any:
         p = s.position_ned_m
         v = s.velocity_ned_m_s
-        return mavlink.MAVLink_local_position_ned_message(
-            self._ms(s), p[0], p[1], p[2], v[0], v[1], v[2]
+        return _Out(
+            mavlink.MAVLink_local_position_ned_message,
+            (self._ms(s), p[0], p[1], p[2], v[0], v[1], v[2]),
         )
 
     @staticmethod
     def _e7(deg: float) -> int:
         return round(deg * 1e7)
 
-    def _global_position_int(self, s: TelemetrySnapshot) -> Any:
+    def _global_position_int(self, s: TelemetryView) -> Any:
         g = s.global_position
         v = s.velocity_ned_m_s
         hdg = round(math.degrees(s.euler_rad[2]) * 100.0) % 36000
-        return mavlink.MAVLink_global_position_int_message(
-            self._ms(s),
-            self._e7(g.lat_deg),
-            self._e7(g.lon_deg),
-            round(g.alt_m * 1000.0),
-            round(s.relative_alt_m * 1000.0),
-            _clamp16(v[0] * 100.0),
-            _clamp16(v[1] * 100.0),
-            _clamp16(v[2] * 100.0),
-            hdg,
+        return _Out(
+            mavlink.MAVLink_global_position_int_message,
+            (
+                self._ms(s),
+                self._e7(g.lat_deg),
+                self._e7(g.lon_deg),
+                round(g.alt_m * 1000.0),
+                round(s.relative_alt_m * 1000.0),
+                _clamp16(v[0] * 100.0),
+                _clamp16(v[1] * 100.0),
+                _clamp16(v[2] * 100.0),
+                hdg,
+            ),
         )
 
-    def _gps_raw_int(self, s: TelemetrySnapshot) -> Any:
+    def _gps_raw_int(self, s: TelemetryView) -> Any:
         g = s.global_position
         v = s.velocity_ned_m_s
         speed = math.hypot(v[0], v[1])
         cog = round(math.degrees(math.atan2(v[1], v[0])) * 100.0) % 36000 if speed > 0.1 else 65535
         alt_mm = round(g.alt_m * 1000.0)
-        return mavlink.MAVLink_gps_raw_int_message(
-            int(s.time_boot_s * 1e6),
-            mavlink.GPS_FIX_TYPE_3D_FIX,
-            self._e7(g.lat_deg),
-            self._e7(g.lon_deg),
-            alt_mm,
-            70,
-            100,
-            min(int(speed * 100.0), 65534),
-            cog,
-            12,
-            alt_mm,
-            300,
-            500,
-            150,
-            0,
-            0,
+        return _Out(
+            mavlink.MAVLink_gps_raw_int_message,
+            (
+                int(s.time_boot_s * 1e6),
+                mavlink.GPS_FIX_TYPE_3D_FIX,
+                self._e7(g.lat_deg),
+                self._e7(g.lon_deg),
+                alt_mm,
+                70,
+                100,
+                min(int(speed * 100.0), 65534),
+                cog,
+                12,
+                alt_mm,
+                300,
+                500,
+                150,
+                0,
+                0,
+            ),
         )
 
-    def _home_position(self, s: TelemetrySnapshot) -> Any:
+    def _home_position(self, s: TelemetryView) -> Any:
         h = s.home
         x, y, z = s.home_ned_m
-        return mavlink.MAVLink_home_position_message(
-            self._e7(h.lat_deg),
-            self._e7(h.lon_deg),
-            round(h.alt_m * 1000.0),
-            x,
-            y,
-            z,
-            [1.0, 0.0, 0.0, 0.0],
-            0.0,
-            0.0,
-            0.0,
-            int(s.time_boot_s * 1e6),
+        return _Out(
+            mavlink.MAVLink_home_position_message,
+            (
+                self._e7(h.lat_deg),
+                self._e7(h.lon_deg),
+                round(h.alt_m * 1000.0),
+                x,
+                y,
+                z,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int(s.time_boot_s * 1e6),
+            ),
         )
 
-    def _gps_global_origin(self, s: TelemetrySnapshot) -> Any:
+    def _gps_global_origin(self, s: TelemetryView) -> Any:
         o = s.ekf_origin
-        return mavlink.MAVLink_gps_global_origin_message(
-            self._e7(o.lat_deg),
-            self._e7(o.lon_deg),
-            round(o.alt_m * 1000.0),
-            int(s.time_boot_s * 1e6),
+        return _Out(
+            mavlink.MAVLink_gps_global_origin_message,
+            (
+                self._e7(o.lat_deg),
+                self._e7(o.lon_deg),
+                round(o.alt_m * 1000.0),
+                int(s.time_boot_s * 1e6),
+            ),
         )
 
-    def _battery_status(self, s: TelemetrySnapshot) -> Any:
+    def _battery_status(self, s: TelemetryView) -> Any:
         b = s.battery
         p = self.vehicle.params
         if b.remaining <= p["BAT_EMERGEN_THR"]:
@@ -839,59 +1044,66 @@ class MavlinkEndpoint:
             state = mavlink.MAV_BATTERY_CHARGE_STATE_OK
         voltages = [min(int(b.voltage_v * 1000.0), 65534)] + [65535] * 9
         t_rem = b.time_remaining_s
-        return mavlink.MAVLink_battery_status_message(
-            0,
-            mavlink.MAV_BATTERY_FUNCTION_ALL,
-            mavlink.MAV_BATTERY_TYPE_LIPO,
-            32767,
-            voltages,
-            min(int(b.current_a * 100.0), 32767),
-            int(b.consumed_mah),
-            -1,
-            round(b.remaining * 100.0),
-            int(min(t_rem, 2**31 - 1)) if math.isfinite(t_rem) else 0,
-            state,
-            [0, 0, 0, 0],
-            0,
-            0,
+        return _Out(
+            mavlink.MAVLink_battery_status_message,
+            (
+                0,
+                mavlink.MAV_BATTERY_FUNCTION_ALL,
+                mavlink.MAV_BATTERY_TYPE_LIPO,
+                32767,
+                voltages,
+                min(int(b.current_a * 100.0), 32767),
+                int(b.consumed_mah),
+                -1,
+                round(b.remaining * 100.0),
+                int(min(t_rem, 2**31 - 1)) if math.isfinite(t_rem) else 0,
+                state,
+                [0, 0, 0, 0],
+                0,
+                0,
+            ),
         )
 
-    def _highres_imu(self, s: TelemetrySnapshot) -> Any:
+    def _highres_imu(self, s: TelemetryView) -> Any:
         m = s.imu
         a, g, mg = m.accel_frd_m_s2, m.gyro_frd_rad_s, m.mag_frd_gauss
-        return mavlink.MAVLink_highres_imu_message(
-            int(s.time_boot_s * 1e6),
-            a[0],
-            a[1],
-            a[2],
-            g[0],
-            g[1],
-            g[2],
-            mg[0],
-            mg[1],
-            mg[2],
-            m.abs_pressure_hpa,
-            0.0,
-            m.pressure_alt_m,
-            m.temperature_c,
-            0x1FFF,
-            0,
+        return _Out(
+            mavlink.MAVLink_highres_imu_message,
+            (
+                int(s.time_boot_s * 1e6),
+                a[0],
+                a[1],
+                a[2],
+                g[0],
+                g[1],
+                g[2],
+                mg[0],
+                mg[1],
+                mg[2],
+                m.abs_pressure_hpa,
+                0.0,
+                m.pressure_alt_m,
+                m.temperature_c,
+                0x1FFF,
+                0,
+            ),
         )
 
-    def _system_time(self, s: TelemetrySnapshot) -> Any:
-        return mavlink.MAVLink_system_time_message(int(self._clock() * 1e6), self._ms(s))
+    def _system_time(self, s: TelemetryView) -> Any:
+        return _Out(mavlink.MAVLink_system_time_message, (int(self._clock() * 1e6), self._ms(s)))
 
-    def _timesync_request(self, s: TelemetrySnapshot) -> Any:
-        return mavlink.MAVLink_timesync_message(0, int(s.time_boot_s * 1e9))
+    def _timesync_request(self, s: TelemetryView) -> Any:
+        return _Out(mavlink.MAVLink_timesync_message, (0, int(s.time_boot_s * 1e9)))
 
-    def _attitude_target(self, s: TelemetrySnapshot) -> Any:
+    def _attitude_target(self, s: TelemetryView) -> Any:
         q = s.attitude_sp_q_wxyz
         r = s.rates_sp_frd_rad_s
-        return mavlink.MAVLink_attitude_target_message(
-            self._ms(s), 0, list(q), r[0], r[1], r[2], s.thrust_sp
+        return _Out(
+            mavlink.MAVLink_attitude_target_message,
+            (self._ms(s), 0, list(q), r[0], r[1], r[2], s.thrust_sp),
         )
 
-    def _position_target(self, s: TelemetrySnapshot) -> Any:
+    def _position_target(self, s: TelemetryView) -> Any:
         p, v, a = s.position_sp_ned_m, s.velocity_sp_ned_m_s, s.accel_sp_ned_m_s2
         mask = 0
         if not all(math.isfinite(c) for c in p):
@@ -906,52 +1118,61 @@ class MavlinkEndpoint:
             return x if math.isfinite(x) else 0.0
 
         yaw = s.yaw_sp_rad
-        return mavlink.MAVLink_position_target_local_ned_message(
-            self._ms(s),
-            mavlink.MAV_FRAME_LOCAL_NED,
-            mask,
-            z(p[0]),
-            z(p[1]),
-            z(p[2]),
-            z(v[0]),
-            z(v[1]),
-            z(v[2]),
-            z(a[0]),
-            z(a[1]),
-            z(a[2]),
-            yaw,
-            0.0,
+        return _Out(
+            mavlink.MAVLink_position_target_local_ned_message,
+            (
+                self._ms(s),
+                mavlink.MAV_FRAME_LOCAL_NED,
+                mask,
+                z(p[0]),
+                z(p[1]),
+                z(p[2]),
+                z(v[0]),
+                z(v[1]),
+                z(v[2]),
+                z(a[0]),
+                z(a[1]),
+                z(a[2]),
+                yaw,
+                0.0,
+            ),
         )
 
-    def _vfr_hud(self, s: TelemetrySnapshot) -> Any:
+    def _vfr_hud(self, s: TelemetryView) -> Any:
         v = s.velocity_ned_m_s
         w = s.wind_ned_m_s
         air = math.sqrt(sum((v[k] - w[k]) ** 2 for k in range(3)))
         hdg = round(math.degrees(s.euler_rad[2])) % 360
-        return mavlink.MAVLink_vfr_hud_message(
-            air,
-            math.hypot(v[0], v[1]),
-            hdg,
-            round(min(max(s.thrust_sp, 0.0), 1.0) * 100.0),
-            s.global_position.alt_m,
-            -v[2],
+        return _Out(
+            mavlink.MAVLink_vfr_hud_message,
+            (
+                air,
+                math.hypot(v[0], v[1]),
+                hdg,
+                round(min(max(s.thrust_sp, 0.0), 1.0) * 100.0),
+                s.global_position.alt_m,
+                -v[2],
+            ),
         )
 
-    def _autopilot_version(self, s: TelemetrySnapshot) -> Any:
+    def _autopilot_version(self, s: TelemetryView) -> Any:
         uid = 0x7CF0_0000_0000_0000 | self.sysid
-        return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES,
-            FLIGHT_SW_VERSION,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            0,
-            0,
-            uid,
-            [0] * 18,
+        return _Out(
+            mavlink.MAVLink_autopilot_version_message,
+            (
+                CAPABILITIES,
+                FLIGHT_SW_VERSION,
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                uid,
+                [0] * 18,
+            ),
         )
 
     # ------------------------------------------------------------------ commands
@@ -1058,7 +1279,7 @@ class MavlinkEndpoint:
             flags = int(p[1]) if math.isfinite(p[1]) else 0
             if not flags & 1 or flags & ~1:
                 return MavResult.UNSUPPORTED
-            here = v.telemetry().global_position
+            here = v.telemetry_view().global_position
             lat = p[4] if math.isfinite(p[4]) else here.lat_deg
             lon = p[5] if math.isfinite(p[5]) else here.lon_deg
             alt = self._amsl(p[6], frame) if math.isfinite(p[6]) else here.alt_m
@@ -1086,7 +1307,7 @@ class MavlinkEndpoint:
             return self._request_message(link, addr, p)
         if command == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             if p[0] == 1:
-                self._send(link, self._autopilot_version(v.telemetry()), [addr])
+                self._send(link, self._autopilot_version(v.telemetry_view()), [addr])
                 return MavResult.ACCEPTED
             return MavResult.DENIED
         return MavResult.UNSUPPORTED
@@ -1112,6 +1333,7 @@ class MavlinkEndpoint:
         else:
             link.interval_s[name] = interval_us * 1e-6
         link.next_due.pop(name, None)
+        self._schedule_dirty = True
         return MavResult.ACCEPTED
 
     def _send_message_interval(self, link: _Link, addr: Address, msg_id: float) -> MavResult:
@@ -1135,7 +1357,7 @@ class MavlinkEndpoint:
         name = self._msg_ids.get(msg_id)
         if name is None:
             return MavResult.DENIED
-        self._send(link, self._builders[name](self.vehicle.telemetry()), [addr])
+        self._send(link, self._builders[name](self.vehicle.telemetry_view()), [addr])
         return MavResult.ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
@@ -1156,7 +1378,7 @@ class MavlinkEndpoint:
             if not mask & 0b111:
                 c.unsupported_frame += 1  # body-frame positions are not implemented
                 return
-            yaw = quat_to_euler(self.vehicle.telemetry().q_wxyz)[2]
+            yaw = self.vehicle.telemetry_view().euler_rad[2]
             cy, sy = math.cos(yaw), math.sin(yaw)
             vel = (cy * vel[0] - sy * vel[1], sy * vel[0] + cy * vel[1], vel[2])
             acc = (cy * acc[0] - sy * acc[1], sy * acc[0] + cy * acc[1], acc[2])

@@ -19,7 +19,8 @@ steps; nothing here reads a clock.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from functools import cached_property
 
 from sim_vehicles.autopilot import Autopilot, Estimate, SetpointResult
 from sim_vehicles.battery import Battery, BatteryState
@@ -46,6 +47,7 @@ __all__ = [
     "ImuSample",
     "SimVehicle",
     "TelemetrySnapshot",
+    "TelemetryView",
     "spawn_point_enu",
 ]
 
@@ -253,6 +255,16 @@ class SimVehicle:
         return RigidBodyState.from_flat(self._x)
 
     @property
+    def wind_ned_m_s(self) -> Vec3:
+        """Wind at the vehicle during the last step, NED m/s."""
+        return self._wind_ned
+
+    @property
+    def local_projection(self) -> LocalProjection:
+        """PX4's projection about the EKF origin (LOCAL_NED ↔ geodetic)."""
+        return self._proj
+
+    @property
     def flat_state(self) -> tuple[float, ...]:
         """The true state as 17 floats (see :mod:`sim_vehicles.dynamics`)."""
         return self._x
@@ -427,39 +439,83 @@ class SimVehicle:
             temperature_c=15.0 - 0.0065 * alt,
         )
 
+    def telemetry_view(self) -> TelemetryView:
+        """A lazy view of now with the fields of :class:`TelemetrySnapshot` (cheap to make;
+        each field is computed on first access). Valid until the next step."""
+        return TelemetryView(self)
+
     def telemetry(self) -> TelemetrySnapshot:
         """A :class:`TelemetrySnapshot` of now."""
+        view = TelemetryView(self)
+        return TelemetrySnapshot(**{name: getattr(view, name) for name in _SNAPSHOT_FIELDS})
+
+
+class TelemetryView:
+    """The fields of :class:`TelemetrySnapshot`, computed on demand for one instant.
+
+    The MAVLink endpoint builds each message from such a view, so that a 100 Hz ATTITUDE
+    does not pay for the geodesy of GLOBAL_POSITION_INT.
+    """
+
+    def __init__(self, vehicle: SimVehicle) -> None:
+        self._v = vehicle
+        self._ap = vehicle.autopilot
+        x = vehicle.flat_state
+        self._x = x
+        self.time_boot_s: float = vehicle.time_s
+        self.position_ned_m: Vec3 = (x[0], x[1], x[2])
+        self.velocity_ned_m_s: Vec3 = (x[3], x[4], x[5])
+        self.q_wxyz: Quat = (x[6], x[7], x[8], x[9])
+        self.rates_frd_rad_s: Vec3 = (x[10], x[11], x[12])
+        self.rotor_speeds_rad_s = (x[13], x[14], x[15], x[16])
+        ap = self._ap
+        self.armed: bool = ap.armed
+        self.flight_mode: FlightMode = ap.mode
+        self.custom_mode: int = int(ap.mode)
+        self.in_failsafe: bool = ap.in_failsafe
+        self.home: Geodetic = vehicle.home
+        self.home_ned_m: Vec3 = ap.home_ned_m
+        self.ekf_origin: Geodetic = vehicle.ekf_origin
+        self.attitude_sp_q_wxyz: Quat = ap.q_sp
+        self.rates_sp_frd_rad_s: Vec3 = ap.rates_sp
+        self.thrust_sp: float = ap.collective_thrust
+        self.position_sp_ned_m: Vec3 = ap.position_sp
+        self.velocity_sp_ned_m_s: Vec3 = ap.velocity_sp
+        self.accel_sp_ned_m_s2: Vec3 = ap.accel_sp
+        self.yaw_sp_rad: float = ap.yaw_sp_rad
+        self.wind_ned_m_s: Vec3 = vehicle.wind_ned_m_s
+        self.relative_alt_m: float = self.home_ned_m[2] - x[2]
+
+    @cached_property
+    def euler_rad(self) -> Vec3:
+        """(roll, pitch, yaw), rad."""
+        return quat_to_euler(self.q_wxyz)
+
+    @cached_property
+    def global_position(self) -> Geodetic:
+        """Geodetic position (reprojected about the EKF origin)."""
         x = self._x
-        ap = self.autopilot
-        q = (x[6], x[7], x[8], x[9])
-        home_ned = ap.home_ned_m
-        return TelemetrySnapshot(
-            time_boot_s=self.time_s,
-            position_ned_m=(x[0], x[1], x[2]),
-            velocity_ned_m_s=(x[3], x[4], x[5]),
-            q_wxyz=q,
-            euler_rad=quat_to_euler(q),
-            rates_frd_rad_s=(x[10], x[11], x[12]),
-            global_position=self._proj.reproject(x[0], x[1], x[2]),
-            relative_alt_m=home_ned[2] - x[2],
-            armed=ap.armed,
-            flight_mode=ap.mode,
-            custom_mode=int(ap.mode),
-            landed_state=ap.landed_state,
-            in_failsafe=ap.in_failsafe,
-            prearm_ok=ap.prearm_failure(self.time_s) is None,
-            battery=self.battery.state,
-            home=self.home,
-            home_ned_m=home_ned,
-            ekf_origin=self.ekf_origin,
-            imu=self.imu(),
-            attitude_sp_q_wxyz=ap.q_sp,
-            rates_sp_frd_rad_s=ap.rates_sp,
-            thrust_sp=ap.collective_thrust,
-            position_sp_ned_m=ap.position_sp,
-            velocity_sp_ned_m_s=ap.velocity_sp,
-            accel_sp_ned_m_s2=ap.accel_sp,
-            yaw_sp_rad=ap.yaw_sp_rad,
-            rotor_speeds_rad_s=(x[13], x[14], x[15], x[16]),
-            wind_ned_m_s=self._wind_ned,
-        )
+        return self._v.local_projection.reproject(x[0], x[1], x[2])
+
+    @cached_property
+    def landed_state(self) -> LandedState:
+        """MAV_LANDED_STATE."""
+        return self._ap.landed_state
+
+    @cached_property
+    def prearm_ok(self) -> bool:
+        """Arming would pass the pre-arm checks."""
+        return self._ap.prearm_failure(self.time_boot_s) is None
+
+    @cached_property
+    def battery(self) -> BatteryState:
+        """Battery reading."""
+        return self._v.battery.state
+
+    @cached_property
+    def imu(self) -> ImuSample:
+        """IMU reading."""
+        return self._v.imu()
+
+
+_SNAPSHOT_FIELDS = tuple(f.name for f in fields(TelemetrySnapshot))
