@@ -8,6 +8,8 @@ Run ``.venv/bin/python -m bench.bench_zenoh``; prints a table and writes the raw
 
    * ``raw``: plain Zenoh put/subscribe, blocking ``recv()`` on both sides: the baseline later
      latency benchmarks compare against;
+   * ``raw_callback``: plain Zenoh with a callback on both sides (Zenoh's callback thread,
+     then a wake-up of the waiting thread): the threading FleetSession has;
    * ``fleet``: the same exchange as :class:`~tcpf_gcs.wire.Coord` messages through
      :class:`~tcpf_gcs.zenoh_transport.FleetSession` (encode, publish, validate, dispatch to a
      handler on Zenoh's thread), reported as a ratio to ``raw``.
@@ -64,6 +66,25 @@ def _raw_echo(port: int, conn: Connection) -> None:
         if sample.payload.to_bytes() == b"stop":
             break
         pub.put(sample.payload)
+    session.close()
+
+
+def _raw_callback_echo(port: int, conn: Connection) -> None:
+    session = zenoh.open(ZenohSettings.loopback_router(port).zenoh_config())
+    pub = session.declare_publisher("bench/pong", express=True)
+    stop = threading.Event()
+
+    def echo(sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        if payload == b"stop":
+            stop.set()
+        else:
+            pub.put(payload)
+
+    sub = session.declare_subscriber("bench/ping", echo)
+    conn.send("ready")
+    stop.wait(600.0)
+    sub.undeclare()
     session.close()
 
 
@@ -129,6 +150,31 @@ def bench_raw_rtt(port: int) -> dict[str, float]:
             if i >= WARMUP:
                 rtts.append(time.perf_counter() - t0)
         pub.put(b"stop")
+        session.close()
+    finally:
+        _reap(proc)
+    return _percentiles(rtts)
+
+
+def bench_raw_callback_rtt(port: int) -> dict[str, float]:
+    """Plain Zenoh ping-pong with callbacks on both sides (the threading FleetSession uses)."""
+    proc, _ = _start(_raw_callback_echo, port)
+    try:
+        session = zenoh.open(ZenohSettings.loopback_client(port).zenoh_config())
+        got = threading.Event()
+        sub = session.declare_subscriber("bench/pong", lambda _s: got.set())
+        pub = session.declare_publisher("bench/ping", express=True)
+        rtts = []
+        for i in range(WARMUP + ROUND_TRIPS):
+            got.clear()
+            t0 = time.perf_counter()
+            pub.put(PAYLOAD)
+            if not got.wait(5.0):
+                raise RuntimeError(f"round trip {i} lost")
+            if i >= WARMUP:
+                rtts.append(time.perf_counter() - t0)
+        pub.put(b"stop")
+        sub.undeclare()
         session.close()
     finally:
         _reap(proc)
@@ -286,7 +332,7 @@ def bench_subscriber_cpu(port: int) -> dict[str, dict[str, float]]:
 
 def main() -> None:
     """Run every benchmark, print the table, write the JSON."""
-    plan = find_free_plan(0, n_zenoh=3, start=1000 + 300 * (os.getpid() % 100))
+    plan = find_free_plan(0, n_zenoh=4, start=1000 + 300 * (os.getpid() % 100))
     results: dict[str, Any] = {
         "machine": {
             "cpus": os.cpu_count(),
@@ -304,15 +350,15 @@ def main() -> None:
         },
     }
     results["rtt_raw"] = bench_raw_rtt(plan.zenoh(0))
-    results["rtt_fleet"] = bench_fleet_rtt(plan.zenoh(1))
-    results["rtt_fleet"]["p50_ratio_to_raw"] = (
-        results["rtt_fleet"]["p50_ms"] / results["rtt_raw"]["p50_ms"]
-    )
-    results["rtt_fleet"]["p99_ratio_to_raw"] = (
-        results["rtt_fleet"]["p99_ms"] / results["rtt_raw"]["p99_ms"]
-    )
+    results["rtt_raw_callback"] = bench_raw_callback_rtt(plan.zenoh(1))
+    results["rtt_fleet"] = bench_fleet_rtt(plan.zenoh(2))
+    for name in ("rtt_raw", "rtt_raw_callback", "rtt_fleet"):
+        for q in ("p50", "p99"):
+            results[name][f"{q}_ratio_to_raw"] = (
+                results[name][f"{q}_ms"] / results["rtt_raw"][f"{q}_ms"]
+            )
     results["codec"] = bench_codec()
-    results["subscriber_cpu"] = bench_subscriber_cpu(plan.zenoh(2))
+    results["subscriber_cpu"] = bench_subscriber_cpu(plan.zenoh(3))
 
     print(
         f"Zenoh transport benchmarks ({results['machine']['date']}, "
@@ -320,10 +366,9 @@ def main() -> None:
     )
     print()
     print(f"{'round trip, 48 B, 2 processes':<34} {'p50 ms':>8} {'p99 ms':>8} {'ratio p50':>10}")
-    for name in ("rtt_raw", "rtt_fleet"):
+    for name in ("rtt_raw", "rtt_raw_callback", "rtt_fleet"):
         r = results[name]
-        ratio = r.get("p50_ratio_to_raw", 1.0)
-        print(f"{name:<34} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {ratio:10.2f}")
+        print(f"{name:<34} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['p50_ratio_to_raw']:10.2f}")
     print()
     c = results["codec"]
     print(

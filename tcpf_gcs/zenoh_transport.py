@@ -606,9 +606,8 @@ class FleetSession:
 
     # -- sending ------------------------------------------------------------------------------
 
-    def _header(self, sender_id: int, msg_type: int, mission_time_s: float) -> Header:
-        """Next header of stream ``(sender_id, msg_type)``; the caller holds the stream lock."""
-        stream = self._stream(sender_id, msg_type)
+    def _header(self, stream: _Stream, sender_id: int, mission_time_s: float) -> Header:
+        """Next header of ``stream`` (of ``sender_id``); the caller holds ``stream.lock``."""
         seq = stream.seq
         if seq > _U32:  # 2**32 messages in one stream: move the whole process to a new epoch
             with self._send_lock:
@@ -677,7 +676,7 @@ class FleetSession:
         pub = self._publisher(key, kind)
         stream = self._stream(sender_id, body.MSG_TYPE)
         with stream.lock:  # sequence order = publication order
-            payload = encode(self._header(sender_id, body.MSG_TYPE, mission_time_s), body)
+            payload = encode(self._header(stream, sender_id, mission_time_s), body)
             try:
                 pub.put(payload)
             except zenoh.ZError as exc:
@@ -940,7 +939,7 @@ class FleetSession:
         try:
             stream = self._stream(vehicle_id, MsgType.REPLY)
             with stream.lock:
-                header = self._header(vehicle_id, MsgType.REPLY, math.nan)
+                header = self._header(stream, vehicle_id, math.nan)
                 query.reply(key, encode(header, reply))
         except zenoh.ZError as exc:
             if not self._closed:
@@ -1061,7 +1060,7 @@ class FleetSession:
                 continue
             stream = self._stream(gs, MsgType.COMMAND)
             with stream.lock:  # sequence order = sending order, also across threads
-                payload = encode(self._header(gs, MsgType.COMMAND, mission_time_s), cmd)
+                payload = encode(self._header(stream, gs, mission_time_s), cmd)
                 handle = self._session.get(
                     command_key(self.fleet, v),
                     payload=payload,

@@ -689,3 +689,26 @@ def test_publish_rules_are_enforced_at_the_sender(router) -> None:
     with pytest.raises(ValueError):
         router.on(Command, lambda rx: None)  # commands arrive through serve_commands
     assert MsgType.COORD == Coord.MSG_TYPE
+
+
+def test_sequence_exhaustion_moves_the_process_to_a_new_epoch(router, plan) -> None:
+    """After 2**32 messages of one stream the sender's epoch grows and its sequence restarts."""
+    got: list[tuple[int, int]] = []
+
+    def on_coord(rx: Received[Coord]) -> None:
+        if rx.header.sender_id == 60:
+            got.append((rx.header.epoch, rx.header.seq))
+
+    router.on(Coord, on_coord)
+    try:
+        settings = ZenohSettings.embedded(plan.zenoh(0), rendezvous=False)
+        with FleetSession(FLEET, settings, epoch=1_000) as session:
+            session.publish_coord(60, 0.0, 1.0, math.nan)
+            assert wait_until(lambda: len(got) == 1)
+            session._stream(60, MsgType.COORD).seq = 2**32  # as if 2**32 - 1 had just gone out
+            session.publish_coord(60, 0.0, 1.0, math.nan)
+            assert wait_until(lambda: len(got) == 2)
+            assert session.epoch == 1_001
+    finally:
+        router.off(Coord, on_coord)
+    assert got == [(1_000, 0), (1_001, 0)]
