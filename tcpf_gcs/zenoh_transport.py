@@ -503,7 +503,15 @@ class FleetSession:
         if not is_ground_station_id(gsid):
             raise ValueError(f"ground_station_id must be in 256..65535, got {gsid!r}")
         self.ground_station_id = gsid
-        patterns = tuple(receive)
+        patterns = []
+        for pattern in receive:
+            try:
+                patterns.append(zenoh.KeyExpr(f"{self._prefix}/{pattern}"))
+            except zenoh.ZError:
+                raise ValueError(
+                    f"receive pattern {pattern!r} does not make a valid key expression under "
+                    f"{self._prefix}/ (e.g. '**' or '*/coord')"
+                ) from None
 
         self._closed = False
         self._lock = threading.Lock()  # receive state: guard, counters, handlers
@@ -542,10 +550,7 @@ class FleetSession:
                 f"{self._prefix}/*/alive", self._on_token, history=True
             )
             self._subscribers = [
-                self._session.declare_subscriber(
-                    zenoh.KeyExpr(f"{self._prefix}/{p}"), self._on_sample
-                )
-                for p in patterns
+                self._session.declare_subscriber(p, self._on_sample) for p in patterns
             ]
         except Exception:
             self._session.close()

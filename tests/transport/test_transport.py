@@ -712,3 +712,10 @@ def test_sequence_exhaustion_moves_the_process_to_a_new_epoch(router, plan) -> N
     finally:
         router.off(Coord, on_coord)
     assert got == [(1_000, 0), (1_001, 0)]
+
+
+def test_bad_receive_patterns_are_rejected_before_opening(plan) -> None:
+    settings = ZenohSettings.loopback_client(plan.zenoh(3))  # nothing listens: never reached
+    for pattern in ("a//b", "/x", "**/**/"):
+        with pytest.raises(ValueError, match="receive pattern"):
+            FleetSession(FLEET, settings, receive=(pattern,))
