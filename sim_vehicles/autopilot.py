@@ -637,6 +637,10 @@ class Autopilot:
         flying = self.takeoff_state == TakeoffState.FLIGHT
         if not flying:
             up = self._ramp(dt, up)
+            if self.landed:
+                # Still on the ground during the ramp: the velocity error cannot be acted
+                # on, so it must not wind the integrator up (it would overshoot later).
+                self._pos_ctl.reset()
         thr = self._pos_ctl.update(
             est.position_ned_m,
             vel,

@@ -1,0 +1,154 @@
+"""The tcpf-sim-vehicle process: shutdown, co-hosting, scenarios, options and errors."""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+
+import pytest
+from conftest import MavClient, mavlink, random_plan
+
+from sim_vehicles.vehicle import spawn_point_enu
+from tcpf_gcs.frames import LocalProjection
+from tcpf_gcs.ports import check_free
+from tcpf_gcs.scenario import load_scenario
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_shuts_down_cleanly(start_sim, sig: int) -> None:
+    plan = random_plan(1)
+    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset))
+    c = MavClient(proc.ports.offboard_remote)
+    try:
+        c.wait_heartbeat()
+    finally:
+        c.close()
+    assert proc.stop(sig) == 0
+    stats = proc.stats()
+    assert set(stats) == {1}
+    assert stats[1]["messages_out"] > 0
+    loop = proc.loop_stats()
+    assert loop["steps"] > 0 and loop["vehicles"] == 1
+    assert loop["real_time_factor"] > 0
+    check_free(plan.udp_ports([0]))  # the sockets were closed
+
+
+def test_cohosted_vehicles_have_their_own_ports_sysids_and_homes(start_sim) -> None:
+    plan = random_plan(3)
+    proc = start_sim(
+        "--instance", "0", "--count", "3", "--port-offset", str(plan.offset), n_ready=3
+    )
+    assert [r.sysid for r in proc.ready] == [1, 2, 3]
+    assert [r.ports for r in proc.ready] == [plan.vehicle(i) for i in range(3)]
+    lons = []
+    for r in proc.ready:
+        c = MavClient(r.ports.offboard_remote)
+        try:
+            assert c.wait_heartbeat().get_srcSystem() == r.sysid
+            lons.append(c.wait("GPS_GLOBAL_ORIGIN").longitude)
+        finally:
+            c.close()
+    # Spawned 5 m apart towards the east: the origins differ in longitude.
+    assert lons[0] < lons[1] < lons[2]
+    assert proc.stop() == 0
+    assert set(proc.stats()) == {1, 2, 3}
+
+
+def test_scenario_sets_sysid_origin_and_spawn_point(start_sim) -> None:
+    path = "scenarios/paper_5quad.toml"
+    sc = load_scenario(path)
+    plan = random_plan(2)
+    proc = start_sim("--instance", "1", "--scenario", path, "--port-offset", str(plan.offset))
+    assert proc.ready[0].sysid == 2 and proc.ports == plan.vehicle(1)
+    c = MavClient(proc.ports.offboard_remote)
+    try:
+        o = c.wait("GPS_GLOBAL_ORIGIN")
+    finally:
+        c.close()
+    want = LocalProjection(sc.mission.origin.geodetic).enu_to_geodetic(spawn_point_enu(sc, 2))
+    assert o.latitude == round(want.lat_deg * 1e7)
+    assert o.longitude == round(want.lon_deg * 1e7)
+    assert o.altitude == round(want.alt_m * 1000)
+
+
+def test_param_option_and_a_second_client_on_the_same_link(start_sim) -> None:
+    plan = random_plan(1)
+    proc = start_sim(
+        "--instance", "0", "--port-offset", str(plan.offset), "--param", "MIS_TAKEOFF_ALT=7.5"
+    )
+    first = MavClient(proc.ports.offboard_remote)
+    second = MavClient(proc.ports.offboard_listen, connect_to=True, sysid=246)
+    try:
+        first.wait_heartbeat()
+        assert second.recv("HEARTBEAT", 1.0) is None  # unknown to the vehicle so far
+        second.heartbeat()
+        second.wait_heartbeat()  # now a peer of the link: it gets the streams too
+        second.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
+        v = second.wait("PARAM_VALUE", 5.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+        assert v.param_value == 7.5
+        assert first.wait("ATTITUDE") is not None
+    finally:
+        first.close()
+        second.close()
+
+
+def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "sim_vehicles.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_errors_exit_2_with_a_clear_message() -> None:
+    plan = random_plan(1)
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("127.0.0.1", plan.vehicle(0).offboard_listen))
+    try:
+        r = _run_cli("--instance", "0", "--port-offset", str(plan.offset))
+    finally:
+        held.close()
+    assert r.returncode == 2 and "already in use" in r.stderr
+    r = _run_cli("--instance", "0", "--signing-key", "abc")
+    assert r.returncode == 2 and "64 hexadecimal digits" in r.stderr
+    r = _run_cli("--instance", "9", "--scenario", "scenarios/paper_5quad.toml")
+    assert r.returncode == 2 and "no vehicle 10" in r.stderr
+    r = _run_cli("--instance", "0", "--param", "NO_SUCH=1")
+    assert r.returncode == 2 and "NO_SUCH" in r.stderr
+    r = _run_cli("--instance", "254", "--count", "2")
+    assert r.returncode == 2
+
+
+def test_signing_key_file(start_sim, tmp_path) -> None:
+    key = bytes(range(32))
+    f = tmp_path / "key.hex"
+    f.write_text(key.hex() + "\n", encoding="ascii")
+    plan = random_plan(1)
+    proc = start_sim(
+        "--instance", "0", "--port-offset", str(plan.offset), "--signing-key-file", str(f)
+    )
+    assert proc.ready[0].signing
+    c = MavClient(proc.ports.offboard_remote, signing_key=key)
+    try:
+        assert c.wait_heartbeat()._signed
+        assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 148) == mavlink.MAV_RESULT_ACCEPTED
+    finally:
+        c.close()
+
+
+def test_speedup_runs_faster_than_real_time(start_sim) -> None:
+    plan = random_plan(1)
+    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", "3")
+    c = MavClient(proc.ports.offboard_remote)
+    try:
+        a = c.wait("ATTITUDE").time_boot_ms
+        b = c.wait("ATTITUDE", cond=lambda m: m.time_boot_ms >= a + 3000).time_boot_ms
+        assert b >= a + 3000
+    finally:
+        c.close()
+    proc.stop()
+    assert math.isclose(proc.loop_stats()["speedup"], 3.0)
