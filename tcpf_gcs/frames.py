@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "EARTH_RADIUS_M",
+    "FrameMap",
     "Geodetic",
     "LocalProjection",
     "enu_to_ned",
@@ -124,3 +125,89 @@ def vehicle_ned_to_scenario_enu(
     n, e, d = (float(x) for x in np.asarray(ned_m, dtype=float))
     geo = LocalProjection(vehicle_origin).reproject(n, e, d)
     return LocalProjection(scenario_origin).geodetic_to_enu(geo)
+
+
+class FrameMap:
+    """Scenario ENU ↔ one vehicle's LOCAL_NED (its own EKF origin), for the agent's hot loop.
+
+    The exact map goes through geodetic coordinates with PX4's projection (:meth:`exact_to_ned`,
+    :meth:`exact_to_enu`). Between two tangent planes a few kilometres apart it is affine to
+    within micrometres (the azimuthal equidistant projection deviates from its tangent map by
+    ~d³/R²: 2e-7 m at 200 m, 3e-3 m at 5 km), so :meth:`point_to_ned` and :meth:`point_to_enu`
+    apply the affine map fitted exactly at the vehicle's origin — ~1 µs instead of two
+    projections. Free vectors (velocities, accelerations) use the map's rotation part, which
+    differs from the plain ENU ↔ NED permutation by the meridian convergence (~1e-5 rad).
+    """
+
+    def __init__(self, scenario_origin: Geodetic, vehicle_origin: Geodetic) -> None:
+        self.scenario_origin = scenario_origin
+        self.vehicle_origin = vehicle_origin
+        self._scenario = LocalProjection(scenario_origin)
+        self._vehicle = LocalProjection(vehicle_origin)
+        # Affine fit: NED = A·ENU + b, from the exact map at the vehicle origin and unit steps.
+        base_enu = np.array(self._scenario.geodetic_to_enu(vehicle_origin))
+        b = np.array(self.exact_to_ned(base_enu))
+        cols = []
+        for k in range(3):
+            step = np.zeros(3)
+            step[k] = 1.0
+            cols.append(np.array(self.exact_to_ned(base_enu + step)) - b)
+        A = np.column_stack(cols)
+        self._A = A
+        self._b = b - A @ base_enu
+        self._Ainv = np.linalg.inv(A)
+        self._a = tuple(tuple(float(x) for x in row) for row in A)
+        self._ai = tuple(tuple(float(x) for x in row) for row in self._Ainv)
+        self._bb = tuple(float(x) for x in self._b)
+
+    def exact_to_ned(self, enu_m: ArrayLike) -> tuple[float, float, float]:
+        """A scenario-ENU point in the vehicle's LOCAL_NED, through geodetic coordinates."""
+        e, n, u = (float(x) for x in enu_m)
+        return self._vehicle.project(self._scenario.reproject(n, e, -u))
+
+    def exact_to_enu(self, ned_m: ArrayLike) -> tuple[float, float, float]:
+        """A vehicle LOCAL_NED point in scenario ENU, through geodetic coordinates."""
+        n, e, d = (float(x) for x in ned_m)
+        n2, e2, d2 = self._scenario.project(self._vehicle.reproject(n, e, d))
+        return e2, n2, -d2
+
+    def point_to_ned(self, enu_m: ArrayLike) -> tuple[float, float, float]:
+        """A scenario-ENU point in the vehicle's LOCAL_NED (affine map)."""
+        e, n, u = enu_m[0], enu_m[1], enu_m[2]
+        a, b = self._a, self._bb
+        return (
+            a[0][0] * e + a[0][1] * n + a[0][2] * u + b[0],
+            a[1][0] * e + a[1][1] * n + a[1][2] * u + b[1],
+            a[2][0] * e + a[2][1] * n + a[2][2] * u + b[2],
+        )
+
+    def point_to_enu(self, ned_m: ArrayLike) -> tuple[float, float, float]:
+        """A vehicle LOCAL_NED point in scenario ENU (affine map)."""
+        b = self._bb
+        x, y, z = ned_m[0] - b[0], ned_m[1] - b[1], ned_m[2] - b[2]
+        a = self._ai
+        return (
+            a[0][0] * x + a[0][1] * y + a[0][2] * z,
+            a[1][0] * x + a[1][1] * y + a[1][2] * z,
+            a[2][0] * x + a[2][1] * y + a[2][2] * z,
+        )
+
+    def vector_to_ned(self, enu: ArrayLike) -> tuple[float, float, float]:
+        """A free ENU vector in the vehicle's NED axes."""
+        e, n, u = enu[0], enu[1], enu[2]
+        a = self._a
+        return (
+            a[0][0] * e + a[0][1] * n + a[0][2] * u,
+            a[1][0] * e + a[1][1] * n + a[1][2] * u,
+            a[2][0] * e + a[2][1] * n + a[2][2] * u,
+        )
+
+    def vector_to_enu(self, ned: ArrayLike) -> tuple[float, float, float]:
+        """A free vector of the vehicle's NED axes in ENU."""
+        x, y, z = ned[0], ned[1], ned[2]
+        a = self._ai
+        return (
+            a[0][0] * x + a[0][1] * y + a[0][2] * z,
+            a[1][0] * x + a[1][1] * y + a[1][2] * z,
+            a[2][0] * x + a[2][1] * y + a[2][2] * z,
+        )

@@ -23,7 +23,16 @@ from pathlib import Path
 from typing import Any, Literal
 
 from sim_vehicles.params import QuadrotorParams, WindParams
-from tcpf_gcs.config import ConfigError, FieldError, load_toml, loads_toml, parse, schema_markdown
+from tcpf_gcs.agent.config import AgentConfig
+from tcpf_gcs.config import (
+    ConfigError,
+    FieldError,
+    field_docs,
+    load_toml,
+    loads_toml,
+    parse,
+    schema_markdown,
+)
 from tcpf_gcs.coordination import Gains, PaceProfile
 from tcpf_gcs.frames import Geodetic
 from tcpf_gcs.topology import Digraph, Schedule, Slot, digraph_from_edges
@@ -358,6 +367,11 @@ class _ScenarioFile:
     """Simulated quadrotor parameters: the ``[vehicle_model]`` table."""
     wind: WindParams = WindParams()
     """Simulated wind: the ``[wind]`` table."""
+    agent: AgentConfig = AgentConfig()
+    """Coordination agents: the ``[agent]`` table."""
+    autopilot_params: dict[str, float] = field(default_factory=dict)
+    """PX4 parameters the mission needs on every vehicle, ``NAME = value`` (e.g.
+    ``MPC_Z_VEL_MAX_DN = 3.0``): simulated vehicles boot with them; set them on real ones."""
 
 
 @dataclass(frozen=True)
@@ -370,6 +384,8 @@ class Scenario:
     trajectories: tuple[TrajectoryConfig, ...]
     vehicle_model: QuadrotorParams
     wind: WindParams
+    agent: AgentConfig
+    autopilot_params: dict[str, float]
     schedule: Schedule
     source: str
     """Where the scenario was read from."""
@@ -418,11 +434,19 @@ class Scenario:
 
 def reference_markdown() -> str:
     """The key reference of scenario files (the generated part of ``docs/scenarios.md``)."""
-    hints = _ScenarioFile.__dataclass_fields__
+    hints = typing.get_type_hints(_ScenarioFile)
+    docs = field_docs(_ScenarioFile)
     parts = []
-    for name in hints:
-        tp = typing.get_type_hints(_ScenarioFile)[name]
-        array = typing.get_origin(tp) is tuple
+    for name, tp in hints.items():
+        origin = typing.get_origin(tp)
+        if origin is dict:
+            doc = " ".join(docs.get(name, "").split())
+            parts.append(
+                f"### `[{name}]`\n\n{doc}\n\n| key | type | meaning |\n| --- | --- | --- |\n"
+                f"| any name | number | the value of that parameter |\n"
+            )
+            continue
+        array = origin is tuple
         inner = typing.get_args(tp)[0] if array else tp
         parts.append(schema_markdown(inner, name, array=array))
     return "\n".join(parts)
@@ -485,6 +509,8 @@ def _build(raw: dict[str, Any], source: str, text: str) -> Scenario:
         trajectories=f.trajectories,
         vehicle_model=f.vehicle_model,
         wind=f.wind,
+        agent=f.agent,
+        autopilot_params=f.autopilot_params,
         schedule=schedule,
         source=source,
         text=text,

@@ -244,6 +244,39 @@ class Schedule:
         k = bisect.bisect_right(self.starts_s, t)
         return self.starts_s[k] if k < len(self.starts_s) else self.period_s
 
+    def next_switch_after_s(self, t_s: float) -> float:
+        """Float version of :meth:`next_switch_after` for hot loops (``inf`` after the last).
+
+        A ``t_s`` within 1e-9 s of a switch counts as at the switch, so that a loop stepping to
+        the returned instants never stalls on rounding.
+        """
+        P = self._period_f
+        starts = self._starts_f
+        eps = 1e-9
+        if self.periodic:
+            q = math.floor((t_s + eps) / P)
+            local = t_s - q * P
+            k = bisect.bisect_right(starts, local + eps)
+            return q * P + (starts[k] if k < len(starts) else P)
+        if t_s >= P - eps:
+            return math.inf
+        if t_s < 0.0:
+            return 0.0
+        k = bisect.bisect_right(starts, t_s + eps)
+        return starts[k] if k < len(starts) else P
+
+    @cached_property
+    def _period_f(self) -> float:
+        return float(self.period_s)
+
+    @cached_property
+    def in_neighbours(self) -> dict[int, frozenset[int]]:
+        """For each vehicle i, every j with edge (i, j) in some slot or the tail."""
+        out: dict[int, set[int]] = {v: set() for v in self.vehicle_ids}
+        for i, j in self.union_edges:
+            out[i].add(j)
+        return {v: frozenset(s) for v, s in out.items()}
+
     # ----------------------------------------------------------------------------- integrals
 
     def edge_integrals(self, t0_s: Number, window_s: Number) -> dict[Edge, Fraction]:

@@ -43,6 +43,7 @@ __all__ = [
     "PROTOCOL_VERSION",
     "SUPPORTED_VERSIONS",
     "VEHICLE_IDS",
+    "AgentPhase",
     "BadFieldError",
     "BadMagicError",
     "Body",
@@ -196,6 +197,23 @@ class LinkState(enum.IntEnum):
     """Heartbeats arrive."""
     LOST = 2
     """Heartbeats stopped after the link was up."""
+
+
+class AgentPhase(enum.IntEnum):
+    """What a coordination agent is doing (``tcpf_gcs.agent.agent.Phase``)."""
+
+    IDLE = 0
+    """Not flying the mission: on the ground, or the autopilot flies by itself (takeoff)."""
+    PREPARING = 1
+    """Streaming the start point and flying there in OFFBOARD."""
+    READY = 2
+    """Holding at the start point, waiting for mission time 0."""
+    RUNNING = 3
+    """Coordinated path following."""
+    ARRIVED = 4
+    """γ reached t_f: holding the end point, still sharing γ."""
+    HANDED_OVER = 5
+    """The autopilot flies (HOLD, LAND or RTL was commanded, or someone took over)."""
 
 
 class LandedState(enum.IntEnum):
@@ -503,6 +521,8 @@ class Telemetry:
         Ids of the neighbours whose γ was used in the last second (strictly increasing).
     links
         Per-neighbour link counters (strictly increasing ``neighbour_id``).
+    phase
+        The agent's :class:`AgentPhase`.
     """
 
     MSG_TYPE: ClassVar[MsgType] = MsgType.TELEMETRY
@@ -520,9 +540,11 @@ class Telemetry:
     alpha_bar: float
     neighbours_used: tuple[int, ...] = ()
     links: tuple[LinkCounters, ...] = ()
+    phase: AgentPhase = AgentPhase.IDLE
 
     def __post_init__(self) -> None:
         c = "Telemetry"
+        object.__setattr__(self, "phase", _enum(c, "phase", AgentPhase, self.phase))
         object.__setattr__(self, "link_state", _enum(c, "link_state", LinkState, self.link_state))
         object.__setattr__(
             self, "landed_state", _enum(c, "landed_state", LandedState, self.landed_state)
@@ -793,7 +815,7 @@ class Envelope:
 _HEADER = struct.Struct("<2sBBIQIHHd")
 _COORD = struct.Struct("<2sBBIQIHHddd")  # header + gamma, gamma_dot in one pack
 _COORD_BODY = struct.Struct("<dd")
-_TELEM_FIXED = struct.Struct("<BBBBB3sIf3d3ddddd")
+_TELEM_FIXED = struct.Struct("<BBBBBB2sIf3d3ddddd")
 _LINK = struct.Struct("<BIIII")
 _MAV_FIXED = struct.Struct("<BB")
 _CMD_CODE = struct.Struct("<B")
@@ -845,7 +867,8 @@ def _enc_telemetry(h: Header, b: Telemetry) -> bytes:
             b.landed_state,
             len(b.neighbours_used),
             len(b.links),
-            b"\0\0\0",
+            b.phase,
+            b"\0\0",
             b.custom_mode,
             b.battery_pct,
             *b.position_enu_m,
@@ -952,6 +975,7 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
         landed,
         n_used,
         n_links,
+        phase,
         reserved,
         custom_mode,
         battery,
@@ -968,8 +992,8 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
     ) = _TELEM_FIXED.unpack_from(payload, off)
     if armed > 1:
         raise BadFieldError("Telemetry.armed", f"must be 0 or 1, got {armed}")
-    if reserved != b"\0\0\0":
-        raise BadFieldError("Telemetry.reserved", f"bytes 5-7 must be 0, got {reserved!r}")
+    if reserved != b"\0\0":
+        raise BadFieldError("Telemetry.reserved", f"bytes 6-7 must be 0, got {reserved!r}")
     off += _TELEM_FIXED.size
     end = off + n_links * _LINK.size + n_used
     _need(payload, 0, end, f"Telemetry with {n_links} links and {n_used} neighbour ids")
@@ -993,6 +1017,7 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
         alpha_bar=alpha_bar,
         neighbours_used=used,
         links=links,
+        phase=phase,
     )
 
 

@@ -55,3 +55,26 @@ def test_vehicle_frame_round_trip(x, y, z, ox, oy) -> None:
     assert ned[2] == pytest.approx(-z, abs=1e-6)
     back = vehicle_ned_to_scenario_enu(ned, ORIGIN, vehicle_origin)
     assert np.allclose(back, [x, y, z], atol=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    x=st.floats(-5000, 5000),
+    y=st.floats(-5000, 5000),
+    z=st.floats(0, 500),
+    ox=st.floats(-300, 300),
+    oy=st.floats(-300, 300),
+)
+def test_frame_map_affine_is_exact_to_a_few_mm(x, y, z, ox, oy) -> None:
+    """The agent's affine ENU → NED map agrees with the exact geodetic route: < 5 mm at 5 km,
+    < 1 µm within 300 m of the vehicle origin."""
+    from tcpf_gcs.frames import FrameMap
+
+    vehicle_origin = LocalProjection(ORIGIN).enu_to_geodetic([ox, oy, 0.0])
+    fm = FrameMap(ORIGIN, vehicle_origin)
+    p = (x, y, z)
+    err = np.linalg.norm(np.subtract(fm.point_to_ned(p), fm.exact_to_ned(p)))
+    d = np.hypot(x - ox, y - oy) + z
+    assert err < (1e-6 if d < 300 else 5e-3)
+    assert np.allclose(fm.point_to_enu(fm.point_to_ned(p)), p, atol=1e-9)
+    assert np.allclose(fm.vector_to_enu(fm.vector_to_ned(p)), p, atol=1e-9)

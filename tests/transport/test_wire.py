@@ -14,6 +14,7 @@ from tcpf_gcs import wire
 from tcpf_gcs.wire import (
     HEADER_SIZE,
     MAX_TEXT_BYTES,
+    AgentPhase,
     BadFieldError,
     BadMagicError,
     Command,
@@ -86,6 +87,7 @@ def telemetries(draw: st.DrawFn) -> Telemetry:
         alpha_bar=draw(any_float),
         neighbours_used=tuple(sorted(draw(st.sets(vehicle_id, max_size=30)))),
         links=tuple(sorted(links, key=lambda k: k.neighbour_id)),
+        phase=draw(st.sampled_from(AgentPhase)),
     )
 
 
@@ -297,7 +299,8 @@ TELEM_OK = encode(
         (patched(TELEM_OK, HEADER_SIZE + 0, "<B", 3), "Telemetry.link_state"),
         (patched(TELEM_OK, HEADER_SIZE + 1, "<B", 2), "Telemetry.armed"),
         (patched(TELEM_OK, HEADER_SIZE + 2, "<B", 5), "Telemetry.landed_state"),
-        (patched(TELEM_OK, HEADER_SIZE + 5, "<B", 1), "Telemetry.reserved"),
+        (patched(TELEM_OK, HEADER_SIZE + 5, "<B", 6), "Telemetry.phase"),
+        (patched(TELEM_OK, HEADER_SIZE + 6, "<B", 1), "Telemetry.reserved"),
         (patched(TELEM_OK, HEADER_SIZE + 12, "<f", 100.5), "Telemetry.battery_pct"),
         (patched(TELEM_OK, HEADER_SIZE + 64, "<d", math.inf), "Telemetry.gamma"),
         (patched(TELEM_OK, HEADER_SIZE + 96, "<B", 0), "LinkCounters.neighbour_id"),

@@ -1,0 +1,664 @@
+"""The coordination agent of one vehicle: what would run on its companion computer.
+
+An :class:`Agent` composes
+
+* a :class:`~tcpf_gcs.agent.link.VehicleLink` to its autopilot (MAVLink in SITL and on real
+  vehicles, direct calls in the lockstep harness),
+* the vehicle's trajectory and the path-following controller (:mod:`tcpf_gcs.agent.pathfollow`),
+* the coordination law with the link schedule applied on receive
+  (:mod:`tcpf_gcs.agent.coordinator`),
+* a transport (a Zenoh :class:`~tcpf_gcs.zenoh_transport.FleetSession`, or the lockstep
+  harness's in-process bus) for γ, telemetry and GCS commands,
+
+and advances them one :meth:`Agent.tick` at a time (``coord_rate_hz``) from an injected
+:class:`~tcpf_gcs.clock.Clock`. Nothing in it blocks: GCS commands arrive from transport threads
+into a queue and are answered through Futures completed by later ticks; vehicle commands are
+tickets the link completes.
+
+Phases (:class:`~tcpf_gcs.wire.AgentPhase`): IDLE → (PREPARE) PREPARING, flying in OFFBOARD to
+the start point p_d(0) + the scenario's initial offset → READY, holding there → (START: mission
+time 0 is a UTC instant) RUNNING → ARRIVED when γ ≥ t_f (the end point is held and γ still
+shared). HOLD, LAND, RTL and ABORT hand the vehicle over to its autopilot (HANDED_OVER). If the
+autopilot leaves OFFBOARD while the MAVLink link is down (its offboard-loss failsafe), the agent
+asks for OFFBOARD again once the link is back; a mode change with the link up is someone else's
+decision and the agent hands over.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from tcpf_gcs.agent.config import AgentConfig
+from tcpf_gcs.agent.coordinator import Coordinator, LinkEmulator, LinkSettings
+from tcpf_gcs.agent.flightlog import FlightLog, FlightRow
+from tcpf_gcs.agent.link import (
+    CommandResult,
+    CommandTicket,
+    VehicleCommand,
+    VehicleLink,
+    VehicleState,
+)
+from tcpf_gcs.agent.pathfollow import (
+    position_setpoint,
+    rates_setpoint,
+    reference_from_trajectory,
+)
+from tcpf_gcs.clock import Clock
+from tcpf_gcs.coordination import PaceProfile, alpha_bar
+from tcpf_gcs.frames import FrameMap
+from tcpf_gcs.scenario import Scenario
+from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_gcs.trajectories import Trajectory
+from tcpf_gcs.wire import (
+    AgentPhase,
+    Command,
+    CommandCode,
+    Coord,
+    Event,
+    EventLevel,
+    LandedState,
+    LinkCounters,
+    LinkState,
+    Reply,
+    ReplyStatus,
+    Telemetry,
+)
+
+__all__ = ["Agent", "AgentTransport", "Phase"]
+
+Phase = AgentPhase
+
+_FLYING = (Phase.PREPARING, Phase.READY, Phase.RUNNING, Phase.ARRIVED)
+_HANDOVER = {
+    CommandCode.HOLD: VehicleCommand.HOLD,
+    CommandCode.LAND: VehicleCommand.LAND,
+    CommandCode.RTL: VehicleCommand.RTL,
+    CommandCode.ABORT: VehicleCommand.LAND,
+}
+_DIRECT = {
+    CommandCode.ARM: VehicleCommand.ARM,
+    CommandCode.DISARM: VehicleCommand.DISARM,
+    CommandCode.TAKEOFF: VehicleCommand.TAKEOFF,
+}
+
+
+class AgentTransport(Protocol):
+    """What an agent needs from its transport (FleetSession, or the lockstep bus)."""
+
+    def publish(self, sender_id: int, body: Any, *, mission_time_s: float = math.nan) -> None:
+        """Publish a wire message as ``sender_id``."""
+
+    def on(self, kind: type, handler: Any) -> None:
+        """Register a handler for received messages of ``kind``."""
+
+    def serve_commands(self, vehicle_id: int, handler: Any) -> None:
+        """Answer GCS commands for ``vehicle_id``."""
+
+    def declare_alive(self, sender_id: int) -> None:
+        """Announce ``sender_id`` (liveliness)."""
+
+
+@dataclass
+class _PendingCommand:
+    command: Command
+    future: Future[Reply]
+    ticket: CommandTicket | None = None
+    then: Phase | None = None  # phase to enter when the ticket succeeds
+
+
+class Agent:
+    """The coordination agent of vehicle ``vehicle_id`` of ``scenario``.
+
+    Parameters
+    ----------
+    scenario
+        The mission (trajectories, schedule, gains, agent configuration).
+    vehicle_id
+        The vehicle this agent flies.
+    link
+        Its autopilot.
+    transport
+        γ, telemetry and commands.
+    clock
+        Monotonic and wall time (mission time = wall time − the announced start instant).
+    log
+        Optional flight log.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        vehicle_id: int,
+        link: VehicleLink,
+        transport: AgentTransport,
+        clock: Clock,
+        *,
+        log: FlightLog | None = None,
+        config: AgentConfig | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.vehicle_id = vehicle_id
+        self.config = config if config is not None else scenario.agent
+        self.link = link
+        self.transport = transport
+        self.clock = clock
+        self.log = log
+        vc = scenario.vehicle(vehicle_id)
+        self.trajectory = Trajectory.from_config(
+            scenario.trajectory(vehicle_id), scenario.mission.t_f_s
+        )
+        self.t_f_s = scenario.mission.t_f_s
+        p0 = self.trajectory.state(0.0).position_enu_m
+        self.start_enu_m: tuple[float, float, float] = tuple(
+            float(p0[k] + vc.initial_offset_enu_m[k]) for k in range(3)
+        )  # type: ignore[assignment]
+        self.yaw_rad = math.radians(self.config.yaw_deg)
+        self.pace: PaceProfile = scenario.mission.pace_profile
+        net = scenario.network
+        overrides = {
+            lk.edge[1]: LinkSettings(
+                lk.loss if lk.loss is not None else net.emulation.loss,
+                lk.delay_s if lk.delay_s is not None else net.emulation.delay_s,
+                lk.jitter_s if lk.jitter_s is not None else net.emulation.jitter_s,
+            )
+            for lk in net.links
+            if lk.edge[0] == vehicle_id
+        }
+        self.emulator = LinkEmulator(
+            vehicle_id,
+            scenario.schedule,
+            default=LinkSettings(net.emulation.loss, net.emulation.delay_s, net.emulation.jitter_s),
+            settings=overrides,
+            seed=net.emulation.seed,
+        )
+        self._in_neighbours = scenario.schedule.in_neighbours[vehicle_id]
+        self.phase = Phase.IDLE
+        self.t0_ns: int | None = None
+        self.coordinator: Coordinator | None = None
+        self.arrival_mission_s: float | None = None
+        self.frames: FrameMap | None = None
+        self._inbox: collections.deque[tuple[int, float, float, float, float]] = collections.deque()
+        self._commands: collections.deque[_PendingCommand] = collections.deque()
+        self._active: list[_PendingCommand] = []
+        self._active_prepare: list[_PendingCommand] = []
+        self._used_now: tuple[int, ...] = ()
+        self._tick = 0
+        self._t_start = clock.monotonic()
+        self._stream_since: float | None = None
+        self._offboard_ticket: CommandTicket | None = None
+        self._offboard_retry_at = -math.inf
+        self._link_ever_ok = False
+        self._link_lost_at = -math.inf
+        self._was_offboard = False
+        self._last_setpoint: PositionTarget | AttitudeTarget | None = None
+        self._alpha = 0.0
+        self._e_pf = (math.nan, math.nan, math.nan)
+        self._p_enu = (math.nan, math.nan, math.nan)
+        self._v_enu = (math.nan, math.nan, math.nan)
+        self._pd_enu = (math.nan, math.nan, math.nan)
+        self._events: list[tuple[EventLevel, str]] = []
+        transport.on(Coord, self._on_coord)
+        transport.serve_commands(vehicle_id, self._on_command)
+        transport.declare_alive(vehicle_id)
+
+    # ------------------------------------------------------------------ transport callbacks
+
+    def _on_coord(self, received: Any) -> None:
+        """A neighbour's γ (called from a transport thread: only append to the inbox)."""
+        h = received.header
+        if h.sender_id not in self._in_neighbours:
+            return
+        body = received.body
+        self._inbox.append(
+            (h.sender_id, body.gamma, body.gamma_dot, h.mission_time_s, received.received_s)
+        )
+
+    def _on_command(self, received: Any) -> Future[Reply]:
+        """A GCS command (from a transport thread): queued, answered by a later tick."""
+        fut: Future[Reply] = Future()
+        self._commands.append(_PendingCommand(received.body, fut))
+        return fut
+
+    # ------------------------------------------------------------------ time
+
+    def mission_time(self) -> float:
+        """Mission time now, s (NaN before a START was accepted)."""
+        if self.t0_ns is None:
+            return math.nan
+        return (self.clock.wall_ns() - self.t0_ns) / 1e9
+
+    @property
+    def gamma(self) -> float:
+        """γ (NaN before the mission runs)."""
+        return self.coordinator.gamma if self.coordinator is not None else math.nan
+
+    @property
+    def gamma_dot(self) -> float:
+        """γ̇ (NaN before the mission runs)."""
+        return self.coordinator.gamma_dot if self.coordinator is not None else math.nan
+
+    # ------------------------------------------------------------------ the loop
+
+    def tick(self) -> None:
+        """One agent period: link I/O, commands, γ, setpoint, telemetry, log."""
+        now = self.clock.monotonic()
+        self.link.poll(now)
+        st = self.link.state()
+        link_ok = self.link.link_ok(now, self.config.link_timeout_s)
+        if link_ok:
+            self._link_ever_ok = True
+        elif self._link_ever_ok:
+            self._link_lost_at = now
+        if self.frames is None and st is not None and st.ekf_origin is not None:
+            self.frames = FrameMap(self.scenario.mission.origin.geodetic, st.ekf_origin)
+        mission_t = self.mission_time()
+        self._update_vehicle(st, link_ok)
+        self._drain_inbox(now, mission_t)
+        self._process_commands(st, mission_t)
+        self._watch_mode(st, now, link_ok)
+        if self.phase in (Phase.PREPARING, Phase.READY) and mission_t >= 0.0:
+            self._start_running()
+        if self.coordinator is not None and self.phase in (Phase.RUNNING, Phase.ARRIVED):
+            self._coordinate(mission_t)
+        if self.phase == Phase.PREPARING:
+            self._prepare(st, now)
+        if self.phase in _FLYING and self._tick % self.config.control_every == 0:
+            self._send_setpoint(st, now)
+        if self._tick % self.config.telemetry_every == 0:
+            self._publish_telemetry(st, link_ok, mission_t)
+        self._flush_events(mission_t)
+        if self.log is not None:
+            self.log.write(self._row(now, mission_t, st, link_ok))
+        self._tick += 1
+
+    def _update_vehicle(self, st: VehicleState | None, link_ok: bool) -> None:
+        if st is None or self.frames is None or not link_ok:
+            self._p_enu = self._v_enu = (math.nan, math.nan, math.nan)
+            return
+        self._p_enu = self.frames.point_to_enu(st.position_ned_m)
+        self._v_enu = self.frames.vector_to_enu(st.velocity_ned_m_s)
+
+    def _drain_inbox(self, now: float, mission_t: float) -> None:
+        inbox = self._inbox
+        while inbox:
+            sender, g, gd, sent_t, rx_s = inbox.popleft()
+            if math.isnan(mission_t) or math.isnan(sent_t):
+                continue  # no mission yet: nothing to coordinate
+            arrived = mission_t - (now - rx_s)
+            self.emulator.offer(sender, g, gd, sent_t, arrived)
+
+    # ------------------------------------------------------------------ coordination
+
+    def _start_running(self) -> None:
+        g0, gd0 = self.scenario.gamma0(self.vehicle_id)
+        sc = self.scenario
+        self.coordinator = Coordinator(
+            me=self.vehicle_id,
+            schedule=sc.schedule,
+            gains=sc.mission.gains,
+            pace=self.pace,
+            gamma=g0,
+            gamma_dot=gd0,
+            t_s=0.0,
+            stale_timeout_s=self.config.stale_timeout_s,
+            extrapolate=self.config.extrapolate_neighbours,
+            max_step_s=1.0 / self.config.coord_rate_hz,
+        )
+        self.phase = Phase.RUNNING
+        self._event(EventLevel.INFO, "mission running: coordinated path following")
+
+    def _coordinate(self, mission_t: float) -> None:
+        c = self.coordinator
+        assert c is not None
+        ds = self.trajectory.state(c.gamma)
+        pd = ds.position_enu_m
+        self._pd_enu = (float(pd[0]), float(pd[1]), float(pd[2]))
+        if math.isnan(self._p_enu[0]):
+            self._alpha = 0.0  # no position: no path-following feedback into γ
+            self._e_pf = (math.nan, math.nan, math.nan)
+        else:
+            e = (self._p_enu[0] - pd[0], self._p_enu[1] - pd[1], self._p_enu[2] - pd[2])
+            self._e_pf = (float(e[0]), float(e[1]), float(e[2]))
+            self._alpha = alpha_bar(
+                ds.velocity_enu_m_s, np.array(e), self.scenario.mission.gains.epsilon_m_s
+            )
+        c.receive(self.emulator.deliver(mission_t))
+        g_before, t_before = c.gamma, c.t_s
+        c.advance(mission_t, self._alpha, self.emulator.stats)
+        self._used_now = c.neighbours_used_since(t_before)
+        self.transport.publish(
+            self.vehicle_id, Coord(c.gamma, c.gamma_dot), mission_time_s=mission_t
+        )
+        if self.arrival_mission_s is None and c.gamma >= self.t_f_s:
+            frac = (self.t_f_s - g_before) / (c.gamma - g_before) if c.gamma > g_before else 1.0
+            self.arrival_mission_s = t_before + frac * (c.t_s - t_before)
+            self.phase = Phase.ARRIVED
+            self._event(EventLevel.INFO, f"arrived at t = {self.arrival_mission_s:.3f} s")
+
+    # ------------------------------------------------------------------ setpoints
+
+    def _start_ned(self) -> tuple[float, float, float] | None:
+        return None if self.frames is None else self.frames.point_to_ned(self.start_enu_m)
+
+    def _send_setpoint(self, st: VehicleState | None, now: float) -> None:
+        if self.frames is None:
+            return
+        sp: PositionTarget | AttitudeTarget
+        c = self.coordinator
+        if c is None or self.phase in (Phase.PREPARING, Phase.READY):
+            sp = PositionTarget(
+                position_ned_m=self._start_ned(),
+                velocity_ned_m_s=(0.0, 0.0, 0.0),
+                yaw_rad=self.yaw_rad,
+            )
+        else:
+            ds = self.trajectory.state(c.gamma)
+            ref = reference_from_trajectory(
+                self.frames.point_to_ned(ds.position_enu_m),
+                self.frames.vector_to_ned(ds.velocity_enu_m_s),
+                self.frames.vector_to_ned(ds.acceleration_enu_m_s2),
+                c.gamma_dot,
+                c.gamma_ddot,
+                self.yaw_rad,
+            )
+            if self.config.controller == "rates" and st is not None:
+                hover = self.link.hover_thrust()
+                sp = rates_setpoint(
+                    ref,
+                    st.position_ned_m,
+                    st.velocity_ned_m_s,
+                    st.q_wxyz,
+                    self.config.gains,
+                    hover if hover is not None else 0.5,
+                )
+            else:
+                sp = position_setpoint(ref)
+        self.link.send_setpoint(sp, now)
+        self._last_setpoint = sp
+
+    def _prepare(self, st: VehicleState | None, now: float) -> None:
+        """Stream the start point; request OFFBOARD after the warm-up; READY when there."""
+        if self._stream_since is None:
+            self._stream_since = now
+        if st is None or self.frames is None:
+            return
+        if not st.in_offboard:
+            t = self._offboard_ticket
+            if (
+                (t is None or t.done)
+                and now - self._stream_since >= self.config.offboard_warmup_s
+                and now >= self._offboard_retry_at
+            ):
+                self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
+                self._offboard_retry_at = now + 1.0
+            return
+        d = math.dist(self._p_enu, self.start_enu_m) if not math.isnan(self._p_enu[0]) else math.inf
+        speed = math.hypot(*self._v_enu) if not math.isnan(self._v_enu[0]) else math.inf
+        if d <= self.config.start_tolerance_m and speed <= 0.5:
+            self.phase = Phase.READY
+            self._event(EventLevel.INFO, "at the start point: ready")
+
+    def _watch_mode(self, st: VehicleState | None, now: float, link_ok: bool) -> None:
+        """Notice the autopilot leaving OFFBOARD; recover after a link loss, else hand over."""
+        if st is None or not link_ok:
+            return
+        if self.phase not in _FLYING or self.phase == Phase.PREPARING:
+            self._was_offboard = st.in_offboard
+            return
+        if st.in_offboard:
+            self._was_offboard = True
+            return
+        if now - self._link_lost_at <= 5.0:
+            # Failsafe during a link loss: ask for OFFBOARD again (we are streaming).
+            t = self._offboard_ticket
+            if (t is None or t.done) and now >= self._offboard_retry_at:
+                self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
+                self._offboard_retry_at = now + 1.0
+                self._event(EventLevel.WARNING, "link back: re-engaging OFFBOARD")
+            return
+        if self._was_offboard:
+            self.phase = Phase.HANDED_OVER
+            self._event(
+                EventLevel.WARNING,
+                f"autopilot left OFFBOARD (mode {st.mode}): handed over, setpoints stopped",
+            )
+        self._was_offboard = False
+
+    # ------------------------------------------------------------------ commands
+
+    def _reply(self, p: _PendingCommand, status: ReplyStatus, text: str) -> None:
+        if not p.future.done():
+            p.future.set_result(Reply(status, p.command.code, f"vehicle {self.vehicle_id}: {text}"))
+
+    def _process_commands(self, st: VehicleState | None, mission_t: float) -> None:
+        while self._commands:
+            p = self._commands.popleft()
+            try:
+                self._begin(p, st, mission_t)
+            except Exception as exc:
+                self._reply(p, ReplyStatus.FAILED, f"{p.command.describe()} failed: {exc}")
+        still = []
+        for p in self._active:
+            t = p.ticket
+            assert t is not None
+            if not t.done:
+                still.append(p)
+                continue
+            r = t.result
+            assert r is not None
+            if r.ok:
+                if p.then is not None:
+                    self.phase = p.then
+                self._reply(p, ReplyStatus.OK, r.message)
+            else:
+                self._reply(p, ReplyStatus.FAILED, r.message)
+        self._active = still
+        # PREPARE answers once OFFBOARD is engaged (or refused).
+        for p in list(self._active_prepare):
+            if st is not None and st.in_offboard:
+                self._reply(p, ReplyStatus.OK, "in OFFBOARD, flying to the start point")
+                self._active_prepare.remove(p)
+            elif (r := self._offboard_result()) is not None and not r.ok:
+                self._reply(p, ReplyStatus.FAILED, r.message)
+                self._active_prepare.remove(p)
+                self.phase = Phase.IDLE
+
+    def _offboard_result(self) -> CommandResult | None:
+        t = self._offboard_ticket
+        return t.result if t is not None and t.done else None
+
+    def _begin(self, p: _PendingCommand, st: VehicleState | None, mission_t: float) -> None:
+        cmd = p.command
+        code = cmd.code
+        if code in _DIRECT:
+            arg = cmd.alt_m if code is CommandCode.TAKEOFF else math.nan
+            p.ticket = self.link.submit(_DIRECT[code], arg if arg is not None else math.nan)
+            self._active.append(p)
+        elif code in _HANDOVER:
+            p.ticket = self.link.submit(_HANDOVER[code])
+            p.then = Phase.HANDED_OVER
+            self._active.append(p)
+        elif code is CommandCode.PREPARE:
+            if self.phase in (Phase.RUNNING, Phase.ARRIVED):
+                self._reply(p, ReplyStatus.REJECTED, "the mission is running")
+            elif st is None or not st.armed:
+                self._reply(p, ReplyStatus.REJECTED, "not armed: arm and take off first")
+            elif self.frames is None:
+                self._reply(p, ReplyStatus.REJECTED, "the vehicle's EKF origin is not known yet")
+            else:
+                self.phase = Phase.PREPARING
+                self._stream_since = None
+                self._offboard_ticket = None
+                self._offboard_retry_at = -math.inf
+                self._active_prepare.append(p)
+        elif code is CommandCode.START:
+            self._begin_start(p, mission_t)
+        elif code is CommandCode.PACE:
+            self._begin_pace(p, mission_t)
+        else:  # pragma: no cover - the wire layer validates codes
+            self._reply(p, ReplyStatus.REJECTED, f"unsupported command {cmd.describe()}")
+
+    def _begin_start(self, p: _PendingCommand, mission_t: float) -> None:
+        t0 = p.command.t0_utc_ns
+        assert t0 is not None
+        if self.t0_ns is not None:
+            if self.t0_ns == t0:
+                self._reply(p, ReplyStatus.OK, "already started with this mission time 0")
+            else:
+                self._reply(p, ReplyStatus.REJECTED, "a different mission start is in force")
+            return
+        if self.phase != Phase.READY:
+            where = ""
+            if not math.isnan(self._p_enu[0]):
+                where = f", {math.dist(self._p_enu, self.start_enu_m):.1f} m from the start point"
+            self._reply(
+                p,
+                ReplyStatus.REJECTED,
+                f"not ready (phase {self.phase.name}{where}); PREPARE first",
+            )
+            return
+        self.t0_ns = t0
+        lead = (t0 - self.clock.wall_ns()) / 1e9
+        self._reply(p, ReplyStatus.OK, f"mission time 0 in {lead:+.3f} s")
+
+    def _begin_pace(self, p: _PendingCommand, mission_t: float) -> None:
+        rate, at = p.command.rate, p.command.at_mission_time_s
+        assert rate is not None and at is not None
+        if not math.isnan(mission_t) and at < mission_t - 1e-9:
+            self._reply(
+                p,
+                ReplyStatus.REJECTED,
+                f"pace change at {at:.3f} s is in the past (mission time {mission_t:.3f} s)",
+            )
+            return
+        self.pace = self.pace.with_change(at, rate)
+        if self.coordinator is not None:
+            self.coordinator.pace = self.pace
+        self._reply(p, ReplyStatus.OK, f"γ̇_d = {rate:g} from mission time {at:.3f} s")
+
+    # ------------------------------------------------------------------ reporting
+
+    def _event(self, level: EventLevel, text: str) -> None:
+        self._events.append((level, text))
+
+    def _flush_events(self, mission_t: float) -> None:
+        for level, text in self._events:
+            self.transport.publish(
+                self.vehicle_id,
+                Event(level, f"vehicle {self.vehicle_id}: {text}"),
+                mission_time_s=mission_t,
+            )
+        self._events.clear()
+
+    def link_counters(self) -> tuple[LinkCounters, ...]:
+        """Per-neighbour counters of the incoming links (for telemetry and the log)."""
+        out = []
+        for j, s in sorted(self.emulator.stats.items()):
+            out.append(
+                LinkCounters(
+                    j,
+                    s.received & 0xFFFFFFFF,
+                    s.dropped_by_schedule & 0xFFFFFFFF,
+                    s.dropped_by_loss & 0xFFFFFFFF,
+                    s.stale & 0xFFFFFFFF,
+                )
+            )
+        return tuple(out)
+
+    def _publish_telemetry(self, st: VehicleState | None, link_ok: bool, mission_t: float) -> None:
+        c = self.coordinator
+        used = c.neighbours_used_since(c.t_s - 1.0) if c is not None else ()
+        e = self._e_pf
+        e_norm = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+        link_state = LinkState.NONE if st is None else LinkState.OK if link_ok else LinkState.LOST
+        battery = st.battery_pct if st is not None else math.nan
+        if not (math.isnan(battery) or 0.0 <= battery <= 100.0):
+            battery = min(100.0, max(0.0, battery))
+        telem = Telemetry(
+            link_state=link_state,
+            custom_mode=st.custom_mode & 0xFFFFFFFF if st is not None else 0,
+            armed=bool(st.armed) if st is not None else False,
+            landed_state=LandedState(st.landed_state) if st is not None else LandedState.UNDEFINED,
+            battery_pct=battery,
+            position_enu_m=self._p_enu,
+            velocity_enu_m_s=self._v_enu,
+            gamma=self.gamma,
+            gamma_dot=self.gamma_dot,
+            e_pf_m=e_norm,
+            alpha_bar=self._alpha if c is not None else math.nan,
+            neighbours_used=used,
+            links=self.link_counters(),
+            phase=self.phase,
+        )
+        self.transport.publish(self.vehicle_id, telem, mission_time_s=mission_t)
+
+    def _row(
+        self, now: float, mission_t: float, st: VehicleState | None, link_ok: bool
+    ) -> FlightRow:
+        c = self.coordinator
+        sp = self._last_setpoint
+        kw: dict[str, Any] = {}
+        if isinstance(sp, PositionTarget):
+            nan3 = (math.nan, math.nan, math.nan)
+            kw = {
+                "sp_pos_ned_m": sp.position_ned_m or nan3,
+                "sp_vel_ned_m_s": sp.velocity_ned_m_s or nan3,
+                "sp_acc_ned_m_s2": sp.accel_ned_m_s2 or nan3,
+                "sp_yaw_rad": sp.yaw_rad if sp.yaw_rad is not None else math.nan,
+            }
+        elif isinstance(sp, AttitudeTarget):
+            kw = {"sp_rates_rad_s": sp.body_rates_rad_s or (math.nan,) * 3, "sp_thrust": sp.thrust}
+        return FlightRow(
+            t_s=now - self._t_start,
+            t_mission_s=mission_t,
+            phase=self.phase.name,
+            mode=st.mode if st is not None else "",
+            armed=bool(st.armed) if st is not None else False,
+            link_ok=link_ok,
+            gamma=self.gamma,
+            gamma_dot=self.gamma_dot,
+            gamma_ddot=c.gamma_ddot if c is not None else math.nan,
+            gamma_dot_d=self.pace.rate(mission_t) if not math.isnan(mission_t) else math.nan,
+            alpha_bar=self._alpha if c is not None else math.nan,
+            e_pf_enu_m=self._e_pf,
+            p_enu_m=self._p_enu,
+            v_enu_m_s=self._v_enu,
+            pd_enu_m=self._pd_enu,
+            neighbours=self._used_now if c is not None else (),
+            **kw,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """The vehicle's mission summary (written to ``summary.json``)."""
+        return {
+            "vehicle_id": self.vehicle_id,
+            "phase": self.phase.name,
+            "t0_utc_ns": self.t0_ns,
+            "arrival_mission_s": self.arrival_mission_s,
+            "gamma": self.gamma,
+            "gamma_dot": self.gamma_dot,
+            "start_enu_m": list(self.start_enu_m),
+            "links": {
+                str(j): {
+                    "received": s.received,
+                    "dropped_by_schedule": s.dropped_by_schedule,
+                    "dropped_by_loss": s.dropped_by_loss,
+                    "stale": s.stale,
+                    "used": s.used,
+                }
+                for j, s in sorted(self.emulator.stats.items())
+            },
+            "controller": self.config.controller,
+        }
+
+    def close(self) -> None:
+        """Write the summary and close the log."""
+        if self.log is not None:
+            self.log.summary = self.summary()
+            self.log.close()

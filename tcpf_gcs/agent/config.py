@@ -1,0 +1,71 @@
+"""The ``[agent]`` scenario section: rates, path-following controller, timeouts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from tcpf_gcs.agent.pathfollow import PathFollowingGains
+from tcpf_gcs.config import FieldError
+
+__all__ = ["AgentConfig"]
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """How each coordination agent runs (the same for every vehicle of a scenario)."""
+
+    coord_rate_hz: float = 100.0
+    """Rate of the agent loop: γ integration, γ publication, log rows, Hz."""
+    control_rate_hz: float = 50.0
+    """Setpoint rate to the autopilot, Hz; divides ``coord_rate_hz``."""
+    telemetry_rate_hz: float = 10.0
+    """Telemetry rate to the GCS, Hz; divides ``coord_rate_hz``."""
+    controller: Literal["position", "rates"] = "position"
+    """``position``: position + velocity + acceleration setpoints (SET_POSITION_TARGET_LOCAL_NED);
+    ``rates``: body rates + thrust from the geometric controller (SET_ATTITUDE_TARGET)."""
+    gains: PathFollowingGains = field(default_factory=PathFollowingGains)
+    """Gains of the ``rates`` controller, an ``[agent.gains]`` table."""
+    stale_timeout_s: float = 0.5
+    """A neighbour's γ older than this (by its send time) is not used, s."""
+    extrapolate_neighbours: bool = True
+    """Use γ_j + γ̇_j·(t − t_j) rather than the held γ_j between samples."""
+    yaw_deg: float = 0.0
+    """Heading flown during the mission, degrees clockwise from north."""
+    start_tolerance_m: float = 1.0
+    """The vehicle is READY when within this distance of its start point (and slow), m."""
+    offboard_warmup_s: float = 1.0
+    """Setpoints are streamed this long before OFFBOARD is requested (PX4 needs > 2 Hz first), s."""
+    link_timeout_s: float = 1.0
+    """Telemetry older than this means the MAVLink link is lost, s."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "coord_rate_hz",
+            "control_rate_hz",
+            "telemetry_rate_hz",
+            "stale_timeout_s",
+            "start_tolerance_m",
+            "link_timeout_s",
+        ):
+            if not getattr(self, name) > 0.0:
+                raise FieldError(name, f"must be > 0 (got {getattr(self, name)})")
+        for name in ("control_rate_hz", "telemetry_rate_hz"):
+            ratio = self.coord_rate_hz / getattr(self, name)
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise FieldError(
+                    name,
+                    f"must divide coord_rate_hz = {self.coord_rate_hz} (got {getattr(self, name)})",
+                )
+        if not self.offboard_warmup_s >= 0.0:
+            raise FieldError("offboard_warmup_s", f"must be >= 0 (got {self.offboard_warmup_s})")
+
+    @property
+    def control_every(self) -> int:
+        """Agent ticks per setpoint."""
+        return round(self.coord_rate_hz / self.control_rate_hz)
+
+    @property
+    def telemetry_every(self) -> int:
+        """Agent ticks per telemetry message."""
+        return round(self.coord_rate_hz / self.telemetry_rate_hz)

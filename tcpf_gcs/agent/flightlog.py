@@ -1,0 +1,166 @@
+"""Per-vehicle flight logs: one CSV row per agent tick, plus a JSON summary.
+
+A vehicle's log directory holds
+
+* ``flight.csv`` — one row per agent tick (``coord_rate_hz``), columns :data:`COLUMNS`, loadable
+  with ``pandas.read_csv`` or ``numpy.genfromtxt(path, delimiter=",", names=True, dtype=None,
+  encoding="utf-8")``; NaN marks values that do not apply (e.g. γ before the mission starts);
+* ``summary.json`` — vehicle id, mission start (UTC ns), arrival instant, final γ, the per-link
+  counters, the agent configuration;
+* ``mavlink.tlog`` — the MAVLink link's traffic (SITL runs; written by the link).
+
+The same files come out of the SITL harness (one agent process per vehicle) and the lockstep
+harness, so the report reads both alike. ``docs/user-guide.md`` documents the run directory.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+__all__ = ["COLUMNS", "FlightLog", "FlightRow"]
+
+COLUMNS: tuple[str, ...] = (
+    "t_s",  # agent clock (monotonic, s since the agent started)
+    "t_mission_s",  # mission time, s (NaN before START)
+    "phase",  # agent phase name
+    "mode",  # autopilot mode name
+    "armed",  # 0/1
+    "link_ok",  # 0/1: telemetry fresher than link_timeout_s
+    "gamma",
+    "gamma_dot",
+    "gamma_ddot",
+    "gamma_dot_d",
+    "alpha_bar",
+    "e_pf_e_m",
+    "e_pf_n_m",
+    "e_pf_u_m",
+    "e_pf_m",
+    "p_e_m",
+    "p_n_m",
+    "p_u_m",
+    "v_e_m_s",
+    "v_n_m_s",
+    "v_u_m_s",
+    "pd_e_m",
+    "pd_n_m",
+    "pd_u_m",
+    "neighbours",  # ids whose γ entered the law this tick, ';'-separated
+    "sp_pos_n_m",
+    "sp_pos_e_m",
+    "sp_pos_d_m",
+    "sp_vel_n_m_s",
+    "sp_vel_e_m_s",
+    "sp_vel_d_m_s",
+    "sp_acc_n_m_s2",
+    "sp_acc_e_m_s2",
+    "sp_acc_d_m_s2",
+    "sp_yaw_rad",
+    "sp_rate_x_rad_s",
+    "sp_rate_y_rad_s",
+    "sp_rate_z_rad_s",
+    "sp_thrust",
+)
+
+NAN = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class FlightRow:
+    """One tick of one agent (vectors in scenario ENU unless named NED)."""
+
+    t_s: float
+    t_mission_s: float
+    phase: str
+    mode: str
+    armed: bool
+    link_ok: bool
+    gamma: float = NAN
+    gamma_dot: float = NAN
+    gamma_ddot: float = NAN
+    gamma_dot_d: float = NAN
+    alpha_bar: float = NAN
+    e_pf_enu_m: tuple[float, float, float] = (NAN, NAN, NAN)
+    p_enu_m: tuple[float, float, float] = (NAN, NAN, NAN)
+    v_enu_m_s: tuple[float, float, float] = (NAN, NAN, NAN)
+    pd_enu_m: tuple[float, float, float] = (NAN, NAN, NAN)
+    neighbours: tuple[int, ...] = ()
+    sp_pos_ned_m: tuple[float, float, float] = (NAN, NAN, NAN)
+    sp_vel_ned_m_s: tuple[float, float, float] = (NAN, NAN, NAN)
+    sp_acc_ned_m_s2: tuple[float, float, float] = (NAN, NAN, NAN)
+    sp_yaw_rad: float = NAN
+    sp_rates_rad_s: tuple[float, float, float] = (NAN, NAN, NAN)
+    sp_thrust: float = NAN
+
+    def values(self) -> list[Any]:
+        """The row in :data:`COLUMNS` order (floats are written by ``csv`` with ``repr``)."""
+        e = self.e_pf_enu_m
+        return [
+            self.t_s,
+            self.t_mission_s,
+            self.phase,
+            self.mode,
+            int(self.armed),
+            int(self.link_ok),
+            self.gamma,
+            self.gamma_dot,
+            self.gamma_ddot,
+            self.gamma_dot_d,
+            self.alpha_bar,
+            *e,
+            math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]),
+            *self.p_enu_m,
+            *self.v_enu_m_s,
+            *self.pd_enu_m,
+            ";".join(map(str, self.neighbours)),
+            *self.sp_pos_ned_m,
+            *self.sp_vel_ned_m_s,
+            *self.sp_acc_ned_m_s2,
+            self.sp_yaw_rad,
+            *self.sp_rates_rad_s,
+            self.sp_thrust,
+        ]
+
+
+class FlightLog:
+    """Writes one vehicle's ``flight.csv`` and, on :meth:`close`, its ``summary.json``."""
+
+    def __init__(self, directory: Path | str, flush_every: int = 100) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._file: TextIO = (self.directory / "flight.csv").open("w", newline="", encoding="utf-8")
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(COLUMNS)
+        self._rows = 0
+        self._flush_every = flush_every
+        self.summary: dict[str, Any] = {}
+
+    @property
+    def tlog_path(self) -> Path:
+        """Where the MAVLink link should write its tlog."""
+        return self.directory / "mavlink.tlog"
+
+    def write(self, row: FlightRow) -> None:
+        """Append one row (flushed every ``flush_every`` rows)."""
+        self._csv.writerow(row.values())
+        self._rows += 1
+        if self._rows % self._flush_every == 0:
+            self._file.flush()
+            self.write_summary()
+
+    def write_summary(self) -> None:
+        """(Re)write ``summary.json`` from :attr:`summary` (atomically)."""
+        path = self.directory / "summary.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.summary, indent=2, default=str), encoding="utf-8")
+        tmp.replace(path)
+
+    def close(self) -> None:
+        """Flush and close; write the summary."""
+        if not self._file.closed:
+            self._file.close()
+            self.write_summary()

@@ -1,0 +1,296 @@
+"""The lockstep harness: the whole fleet in one process, one simulated clock, no sockets.
+
+It composes the same pieces as the SITL harness — ``sim_vehicles`` dynamics and autopilot,
+the coordination :class:`~tcpf_gcs.agent.agent.Agent` with its path-following controller,
+the coordination law and the link schedule applied on receive — and steps them
+deterministically, faster than real time:
+
+* physics at ``physics_hz`` (400 Hz) for every vehicle;
+* every agent ticks at ``coord_rate_hz`` (100 Hz), in vehicle order; the γ messages published
+  during a round of ticks are delivered after the round (:class:`InProcessBus`), so every agent
+  sees its neighbours' samples of the previous tick, in every round;
+* agents talk to their vehicles through :class:`~tcpf_gcs.agent.direct_link.DirectLink` and to
+  the "GCS" (this harness) through the same commands the real GCS sends (PREPARE, START).
+
+Vehicles start hovering at their mission start points (the SITL harness flies there after a
+real takeoff); the harness then sends PREPARE, waits for every agent to be READY, announces
+mission time 0 shortly ahead, and runs until every vehicle has arrived plus a margin. The run
+directory has the layout of a SITL run (``docs/user-guide.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sim_vehicles.px4 import FlightMode
+from sim_vehicles.vehicle import SimVehicle
+from tcpf_gcs.agent.agent import Agent, Phase
+from tcpf_gcs.agent.direct_link import DirectLink
+from tcpf_gcs.agent.flightlog import FlightLog
+from tcpf_gcs.clock import SimClock
+from tcpf_gcs.frames import FrameMap
+from tcpf_gcs.scenario import Scenario
+from tcpf_gcs.wire import Command, Event, Reply
+
+__all__ = ["InProcessBus", "LockstepResult", "run_lockstep"]
+
+
+@dataclass(frozen=True, slots=True)
+class _Header:
+    sender_id: int
+    mission_time_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class _Received:
+    header: _Header
+    body: Any
+    received_s: float
+
+
+class InProcessBus:
+    """The lockstep stand-in for a Zenoh session: typed messages between in-process agents.
+
+    Messages published during a round are queued and delivered by :meth:`flush` (called by the
+    harness after every round of agent ticks), stamped with the harness clock. Commands call
+    the serving agent's handler directly and return its Future.
+    """
+
+    def __init__(self, clock: SimClock) -> None:
+        self._clock = clock
+        self._handlers: dict[type, list[Callable[[Any], None]]] = defaultdict(list)
+        self._servers: dict[int, Callable[[Any], Any]] = {}
+        self._queue: list[tuple[type, _Received]] = []
+        self.alive: set[int] = set()
+        self.events: list[tuple[float, int, str]] = []
+        """(time, sender, text) of every Event published."""
+
+    def publish(self, sender_id: int, body: Any, *, mission_time_s: float = math.nan) -> None:
+        if isinstance(body, Event):
+            self.events.append((self._clock.t_s, sender_id, body.text))
+        rx = _Received(_Header(sender_id, mission_time_s), body, self._clock.monotonic())
+        self._queue.append((type(body), rx))
+
+    def flush(self) -> None:
+        """Deliver the messages of the round."""
+        queue, self._queue = self._queue, []
+        for kind, rx in queue:
+            for h in self._handlers.get(kind, ()):
+                h(rx)
+
+    def on(self, kind: type, handler: Callable[[Any], None]) -> None:
+        self._handlers[kind].append(handler)
+
+    def serve_commands(self, vehicle_id: int, handler: Callable[[Any], Any]) -> None:
+        self._servers[vehicle_id] = handler
+
+    def declare_alive(self, sender_id: int) -> None:
+        self.alive.add(sender_id)
+
+    def command(self, vehicle_id: int, cmd: Command) -> Future[Reply]:
+        """Send ``cmd`` to one agent; its reply arrives in a later tick."""
+        rx = _Received(_Header(0, math.nan), cmd, self._clock.monotonic())
+        result = self._servers[vehicle_id](rx)
+        if isinstance(result, Future):
+            return result
+        fut: Future[Reply] = Future()
+        fut.set_result(result)
+        return fut
+
+
+@dataclass
+class LockstepResult:
+    """The outcome of a lockstep run."""
+
+    run_dir: Path | None
+    arrival_mission_s: dict[int, float | None]
+    """When each vehicle's γ reached t_f (mission time, interpolated within a tick)."""
+    final_gamma: dict[int, float]
+    wall_s: float
+    """Wall-clock duration of the run, s."""
+    sim_s: float
+    """Simulated time, s."""
+    events: list[tuple[float, int, str]] = field(default_factory=list)
+
+    @property
+    def arrival_spread_s(self) -> float:
+        """max − min of the arrival instants (NaN unless every vehicle arrived)."""
+        times = list(self.arrival_mission_s.values())
+        if not times or any(t is None for t in times):
+            return math.nan
+        return max(times) - min(times)  # type: ignore[type-var]
+
+
+class LockstepHarness:
+    """The composed fleet; :func:`run_lockstep` drives it through a mission."""
+
+    def __init__(
+        self, scenario: Scenario, run_dir: Path | None = None, physics_hz: float = 400.0
+    ) -> None:
+        if not scenario.has_trajectories:
+            raise ValueError(f"{scenario.source}: every vehicle needs a trajectory to fly")
+        self.scenario = scenario
+        self.clock = SimClock()
+        self.bus = InProcessBus(self.clock)
+        cfg = scenario.agent
+        ratio = physics_hz / cfg.coord_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f"physics_hz {physics_hz} must be a multiple of coord_rate_hz")
+        self.steps_per_tick = round(ratio)
+        self.dt = 1.0 / physics_hz
+        self.vehicles: dict[int, SimVehicle] = {}
+        self.agents: dict[int, Agent] = {}
+        origin = scenario.mission.origin.geodetic
+        for vid in scenario.vehicle_ids:
+            v = SimVehicle.from_scenario(
+                scenario,
+                vid,
+                physics_hz=physics_hz,
+                param_overrides=dict(scenario.autopilot_params),
+            )
+            agent_probe_start = _start_enu(scenario, vid)
+            ned = FrameMap(origin, v.ekf_origin).point_to_ned(agent_probe_start)
+            v.reset_hovering(ned, yaw_rad=math.radians(cfg.yaw_deg), mode=FlightMode.AUTO_LOITER)
+            self.vehicles[vid] = v
+            log = FlightLog(run_dir / "vehicles" / str(vid)) if run_dir is not None else None
+            self.agents[vid] = Agent(scenario, vid, DirectLink(v), self.bus, self.clock, log=log)
+        self._k = 0
+
+    def step_round(self) -> None:
+        """Physics for one agent period, then one tick of every agent, then delivery."""
+        for _ in range(self.steps_per_tick):
+            for v in self.vehicles.values():
+                v.step()
+            self._k += 1
+            self.clock.t_s = self._k * self.dt
+        for vid in self.scenario.vehicle_ids:
+            self.agents[vid].tick()
+        self.bus.flush()
+
+    def command_all(self, make: Callable[[], Command], timeout_s: float) -> dict[int, Reply]:
+        """Send a command to every agent and step until all replied (bounded in sim time)."""
+        futures = {vid: self.bus.command(vid, make()) for vid in self.agents}
+        deadline = self.clock.t_s + timeout_s
+        while not all(f.done() for f in futures.values()):
+            if self.clock.t_s > deadline:
+                missing = [vid for vid, f in futures.items() if not f.done()]
+                raise TimeoutError(f"no reply from vehicles {missing} within {timeout_s} s")
+            self.step_round()
+        return {vid: f.result() for vid, f in futures.items()}
+
+    def run_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Step until ``done()`` (bounded in sim time)."""
+        deadline = self.clock.t_s + timeout_s
+        while not done():
+            if self.clock.t_s > deadline:
+                raise TimeoutError(f"{what} did not happen within {timeout_s} s of sim time")
+            self.step_round()
+
+    def close(self) -> None:
+        """Close every agent's log."""
+        for a in self.agents.values():
+            a.close()
+
+
+def _start_enu(scenario: Scenario, vid: int) -> tuple[float, float, float]:
+    p0 = scenario.trajectory(vid).control_points_enu_m[0]
+    off = scenario.vehicle(vid).initial_offset_enu_m
+    return (p0[0] + off[0], p0[1] + off[1], p0[2] + off[2])
+
+
+def run_lockstep(
+    scenario: Scenario,
+    run_dir: Path | str | None = None,
+    *,
+    physics_hz: float = 400.0,
+    start_lead_s: float = 0.5,
+    margin_s: float = 2.0,
+    max_mission_s: float | None = None,
+) -> LockstepResult:
+    """Fly ``scenario`` in the lockstep harness and (optionally) write a run directory.
+
+    Parameters
+    ----------
+    run_dir
+        Where to write the logs (``None``: no files).
+    start_lead_s
+        Mission time 0 is announced this far ahead of the moment all agents are READY.
+    margin_s
+        Keep flying this long after the last arrival.
+    max_mission_s
+        Stop at this mission time even if some vehicle has not arrived (default 1.5·t_f).
+    """
+    t_wall = time.perf_counter()
+    out = Path(run_dir) if run_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "scenario.toml").write_text(scenario.text, encoding="utf-8")
+    h = LockstepHarness(scenario, out, physics_hz)
+    try:
+        replies = h.command_all(Command.prepare, timeout_s=10.0)
+        bad = {v: r.message for v, r in replies.items() if not r.ok}
+        if bad:
+            raise RuntimeError(f"PREPARE failed: {bad}")
+        h.run_until(
+            lambda: all(a.phase == Phase.READY for a in h.agents.values()),
+            30.0,
+            "every vehicle at its start point",
+        )
+        t0 = h.clock.wall_ns() + round(start_lead_s * 1e9)
+        replies = h.command_all(lambda: Command.start(t0), timeout_s=2.0)
+        bad = {v: r.message for v, r in replies.items() if not r.ok}
+        if bad:
+            raise RuntimeError(f"START failed: {bad}")
+        t_f = scenario.mission.t_f_s
+        limit = max_mission_s if max_mission_s is not None else 1.5 * t_f
+        agents = h.agents.values()
+
+        def finished() -> bool:
+            mt = next(iter(agents)).mission_time()
+            if mt >= limit:
+                return True
+            arr = [a.arrival_mission_s for a in agents]
+            return all(t is not None for t in arr) and mt >= max(arr) + margin_s  # type: ignore[type-var]
+
+        h.run_until(finished, limit + start_lead_s + margin_s + 1.0, "the mission")
+    finally:
+        h.close()
+    result = LockstepResult(
+        run_dir=out,
+        arrival_mission_s={v: a.arrival_mission_s for v, a in h.agents.items()},
+        final_gamma={v: a.gamma for v, a in h.agents.items()},
+        wall_s=time.perf_counter() - t_wall,
+        sim_s=h.clock.t_s,
+        events=h.bus.events,
+    )
+    if out is not None:
+        (out / "run.json").write_text(
+            json.dumps(
+                {
+                    "kind": "lockstep",
+                    "scenario": scenario.source,
+                    "fleet": scenario.mission.fleet,
+                    "vehicles": list(scenario.vehicle_ids),
+                    "t0_utc_ns": t0,
+                    "physics_hz": physics_hz,
+                    "wall_s": result.wall_s,
+                    "sim_s": result.sim_s,
+                    "arrival_mission_s": {str(k): v for k, v in result.arrival_mission_s.items()},
+                },
+                indent=2,
+            ),
+            encoding="utf-8",
+        )
+        with (out / "events.csv").open("w", encoding="utf-8") as f:
+            f.write("t_s,sender,text\n")
+            for t, sender, text in h.bus.events:
+                f.write(f'{t!r},{sender},"{text.replace(chr(34), chr(39))}"\n')
+    return result

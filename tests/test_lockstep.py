@@ -1,0 +1,95 @@
+"""The lockstep harness: the paper mission end to end, both controller modes, determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tcpf_gcs.lockstep import run_lockstep
+from tcpf_gcs.scenario import load_scenario
+
+PAPER = load_scenario("scenarios/paper_5quad.toml")
+
+
+def _flight(run: Path, vid: int) -> np.ndarray:
+    return np.genfromtxt(
+        run / "vehicles" / str(vid) / "flight.csv",
+        delimiter=",",
+        names=True,
+        dtype=None,
+        encoding="utf-8",
+    )
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("lockstep") / "paper"
+    return run_lockstep(PAPER, out), out
+
+
+def test_paper_mission_arrives_together(paper_run) -> None:
+    result, out = paper_run
+    assert all(t is not None for t in result.arrival_mission_s.values())
+    assert result.arrival_spread_s <= 0.05
+    run = json.loads((out / "run.json").read_text())
+    assert run["kind"] == "lockstep" and run["vehicles"] == [1, 2, 3, 4, 5]
+    assert (out / "scenario.toml").read_text() == PAPER.text
+
+
+def test_paper_logs_tell_the_same_story(paper_run) -> None:
+    result, out = paper_run
+    for vid in PAPER.vehicle_ids:
+        d = _flight(out, vid)
+        running = d[d["phase"] == "RUNNING"]
+        # The initial path-following error (the scenario's offsets) shrinks to well under 1 m.
+        assert running["e_pf_m"][0] > 1.5
+        late = running[(running["t_mission_s"] > 5) & (running["t_mission_s"] < 10)]
+        assert late["e_pf_m"].max() < 1.0
+        # γ̇ tracks γ̇_d = 0.9 after the pace change at 15.3 s.
+        after = d[(d["t_mission_s"] > 17.5) & (d["t_mission_s"] < 19.5)]
+        assert np.all(np.abs(after["gamma_dot"] - 0.9) < 0.05)
+        summary = json.loads((out / "vehicles" / str(vid) / "summary.json").read_text())
+        assert summary["arrival_mission_s"] == pytest.approx(result.arrival_mission_s[vid])
+        for j, counters in summary["links"].items():
+            assert int(j) in PAPER.schedule.in_neighbours[vid]
+            # Every sample that reached the agent was either used or dropped by the schedule:
+            # an edge is active one slot in three.
+            assert counters["dropped_by_schedule"] > counters["received"] / 2
+            assert counters["dropped_by_loss"] == 0 and counters["stale"] == 0
+    # The coordination errors γ_i − γ_j shrink by orders of magnitude from their peak.
+    g = np.stack([_flight(out, v)["gamma"] for v in PAPER.vehicle_ids])
+    t = _flight(out, 1)["t_mission_s"]
+    ok = np.isfinite(g).all(axis=0)
+    spread = np.ptp(g[:, ok], axis=0)
+    tt = t[ok]
+    assert spread[(tt > 0) & (tt < 3)].max() > 10 * spread[(tt > 12) & (tt < 15)].max()
+
+
+@pytest.mark.parametrize("controller", ["position", "rates"])
+def test_controller_converges_from_offsets(controller: str, tmp_path: Path) -> None:
+    sc = dataclasses.replace(PAPER, agent=dataclasses.replace(PAPER.agent, controller=controller))
+    run_lockstep(sc, tmp_path, max_mission_s=5.0, margin_s=0.0)
+    for vid in sc.vehicle_ids:
+        d = _flight(tmp_path, vid)
+        r = d[d["phase"] == "RUNNING"]
+        assert r["e_pf_m"][0] > 1.5
+        assert r["e_pf_m"][r["t_mission_s"] > 4.0].max() < 1.0
+        if controller == "rates":
+            r = r[2:]  # the first tick still carries the last READY (position) setpoint
+            assert np.isfinite(r["sp_thrust"]).all() and np.isnan(r["sp_pos_n_m"]).all()
+        else:
+            assert np.isfinite(r["sp_pos_n_m"]).all()
+
+
+def test_lockstep_is_deterministic(tmp_path: Path) -> None:
+    a = run_lockstep(PAPER, tmp_path / "a", max_mission_s=2.0, margin_s=0.0)
+    b = run_lockstep(PAPER, tmp_path / "b", max_mission_s=2.0, margin_s=0.0)
+    assert a.final_gamma == b.final_gamma
+    for vid in PAPER.vehicle_ids:
+        fa = (tmp_path / "a" / "vehicles" / str(vid) / "flight.csv").read_bytes()
+        fb = (tmp_path / "b" / "vehicles" / str(vid) / "flight.csv").read_bytes()
+        assert fa == fb
