@@ -657,8 +657,8 @@ class Agent:
             "controller": self.config.controller,
         }
 
-    def close(self) -> None:
-        """Write the summary and close the log."""
+    def close(self, extra: dict[str, Any] | None = None) -> None:
+        """Write the summary (with ``extra`` entries) and close the log."""
         if self.log is not None:
-            self.log.summary = self.summary()
+            self.log.summary = {**self.summary(), **(extra or {})}
             self.log.close()

@@ -49,7 +49,7 @@ COLUMNS: tuple[str, ...] = (
     "pd_e_m",
     "pd_n_m",
     "pd_u_m",
-    "neighbours",  # ids whose γ entered the law this tick, ';'-separated
+    "neighbours",  # ids whose γ entered the law this tick, as text "{2,5}" ("{}": none)
     "sp_pos_n_m",
     "sp_pos_e_m",
     "sp_pos_d_m",
@@ -116,7 +116,7 @@ class FlightRow:
             *self.p_enu_m,
             *self.v_enu_m_s,
             *self.pd_enu_m,
-            ";".join(map(str, self.neighbours)),
+            "{" + ",".join(map(str, self.neighbours)) + "}",
             *self.sp_pos_ned_m,
             *self.sp_vel_ned_m_s,
             *self.sp_acc_ned_m_s2,

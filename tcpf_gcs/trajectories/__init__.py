@@ -19,16 +19,6 @@ See ``docs/trajectories.md``.
 
 from tcpf_gcs.trajectories.bernstein import Enclosure
 from tcpf_gcs.trajectories.bezier import ArcLength, BezierCurve
-from tcpf_gcs.trajectories.planner import (
-    InfeasiblePlanError,
-    Plan,
-    PlanCertificate,
-    PlannedVehicle,
-    SolverReport,
-    VehicleCertificate,
-    certify_plan,
-    plan,
-)
 from tcpf_gcs.trajectories.separation import (
     LimitCertificate,
     SeparationCertificate,
@@ -36,13 +26,40 @@ from tcpf_gcs.trajectories.separation import (
     certify_limit,
     certify_separation,
 )
-from tcpf_gcs.trajectories.spec import PlanSpec, SolverOptions, VehicleSpec, load_spec, loads_spec
 from tcpf_gcs.trajectories.trajectory import (
     DesiredState,
     FleetState,
     FleetTrajectories,
     Trajectory,
 )
+
+# The planner pulls in scipy.optimize (~1 s of import time): loaded on first use, so that
+# processes that only fly trajectories (agents, simulators) start fast.
+_LAZY = {
+    "InfeasiblePlanError": "planner",
+    "Plan": "planner",
+    "PlanCertificate": "planner",
+    "PlannedVehicle": "planner",
+    "SolverReport": "planner",
+    "VehicleCertificate": "planner",
+    "certify_plan": "planner",
+    "plan": "planner",
+    "PlanSpec": "spec",
+    "SolverOptions": "spec",
+    "VehicleSpec": "spec",
+    "load_spec": "spec",
+    "loads_spec": "spec",
+}
+
+
+def __getattr__(name: str) -> object:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+
 
 __all__ = [
     "ArcLength",

@@ -1,0 +1,166 @@
+"""``tcpf-agent``: run the coordination agent of one vehicle (or several, co-hosted).
+
+    tcpf-agent --scenario S --vehicle I [--mavlink URL] [--zenoh-config F] ...
+    tcpf-agent --scenario S --vehicle 1 --vehicle 2 ... (co-hosted: one process, one session)
+
+The agent connects to its autopilot over MAVLink (default: the PX4 SITL offboard port of
+instance I − 1, ``udpin://127.0.0.1:14540+offset+i``) and to the fleet over Zenoh (default: a
+client of the embedded loopback router that ``tcpf-fleet`` hosts on ``PortPlan.zenoh(0)``; or a
+user's JSON5 file with routers, TLS or credentials). It prints one ``ready`` line per vehicle on
+stdout, runs until SIGINT/SIGTERM, then writes its logs and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from tcpf_gcs.agent.link import VehicleLink
+from tcpf_gcs.agent.runtime import AgentHost, coord_receive_patterns
+from tcpf_gcs.clock import SystemClock
+from tcpf_gcs.config import ConfigError
+from tcpf_gcs.ports import PortInUseError, PortPlan
+from tcpf_gcs.scenario import load_scenario
+
+__all__ = ["main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tcpf-agent", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", required=True, help="scenario TOML file")
+    p.add_argument(
+        "--vehicle",
+        type=int,
+        action="append",
+        required=True,
+        metavar="ID",
+        help="vehicle id to fly (repeat to co-host several agents in this process)",
+    )
+    p.add_argument(
+        "--mavlink",
+        action="append",
+        metavar="URL",
+        help="MAVLink URL of the vehicle (udpin://HOST:PORT or udpout://HOST:PORT); one per "
+        "--vehicle, in order; default the PX4 SITL offboard port of each vehicle",
+    )
+    p.add_argument("--port-offset", type=int, default=0, help="PortPlan offset (default 0)")
+    p.add_argument("--signing-key-file", help="MAVLink 2 signing key (64 hex digits)")
+    z = p.add_mutually_exclusive_group()
+    z.add_argument("--zenoh-config", help="Zenoh JSON5 configuration file (routers, TLS, auth)")
+    z.add_argument(
+        "--zenoh-router",
+        action="store_true",
+        help="host the fleet's loopback Zenoh router in this process (default: be its client)",
+    )
+    p.add_argument("--zenoh-user", help="Zenoh user name (user/password authentication)")
+    p.add_argument("--zenoh-password-file", help="file holding the Zenoh password")
+    p.add_argument("--log-dir", help="write flight logs to LOG_DIR/<vehicle id>/")
+    p.add_argument("--duration-s", type=float, help="stop after this long (tests)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``tcpf-agent``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    # Imported here: pymavlink and zenoh are only loaded by the process that uses them.
+    from tcpf_gcs.agent.mavlink_link import (
+        MavlinkLink,
+        MavlinkSettings,
+        load_signing_key,
+        offboard_url,
+    )
+    from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
+
+    try:
+        scenario = load_scenario(args.scenario)
+        for vid in args.vehicle:
+            scenario.vehicle(vid)
+            scenario.trajectory(vid)
+    except (ConfigError, KeyError) as exc:
+        print(f"tcpf-agent: error: {exc}", file=sys.stderr)
+        return 2
+    plan = PortPlan(offset=args.port_offset)
+    urls = args.mavlink or []
+    if urls and len(urls) != len(args.vehicle):
+        print("tcpf-agent: error: give one --mavlink per --vehicle", file=sys.stderr)
+        return 2
+    key = None
+    try:
+        if args.signing_key_file:
+            key = load_signing_key(args.signing_key_file)
+        if args.zenoh_config:
+            zs = ZenohSettings.from_file(args.zenoh_config)
+        elif args.zenoh_router:
+            zs = ZenohSettings.loopback_router(plan.zenoh(0))
+        else:
+            zs = ZenohSettings.loopback_client(plan.zenoh(0))
+        if args.zenoh_user:
+            if not args.zenoh_password_file:
+                raise ValueError("--zenoh-user needs --zenoh-password-file")
+            password = Path(args.zenoh_password_file).read_text(encoding="utf-8").strip()
+            zs = zs.with_credentials(args.zenoh_user, password)
+    except (ValueError, OSError, ConfigError) as exc:
+        print(f"tcpf-agent: error: {exc}", file=sys.stderr)
+        return 2
+
+    clock = SystemClock()
+    log_dir = Path(args.log_dir) if args.log_dir else None
+    links: dict[int, VehicleLink] = {}
+    session = None
+    try:
+        session = FleetSession(
+            scenario.mission.fleet,
+            zs,
+            clock=clock.monotonic,
+            receive=coord_receive_patterns(scenario, args.vehicle),
+        )
+        for k, vid in enumerate(args.vehicle):
+            url = urls[k] if urls else offboard_url(plan.vehicle(vid - 1))
+            tlog = log_dir / str(vid) / "mavlink.tlog" if log_dir else None
+            if tlog is not None:
+                tlog.parent.mkdir(parents=True, exist_ok=True)
+            links[vid] = MavlinkLink(
+                url,
+                vid,
+                clock=clock,
+                settings=MavlinkSettings(signing_key=key, tlog_path=tlog),
+            )
+        host = AgentHost(scenario, links, session, clock=clock, log_dir=log_dir)
+    except (TransportError, PortInUseError, OSError, ValueError) as exc:
+        for link in links.values():
+            link.close()
+        if session is not None:
+            session.close()
+        print(f"tcpf-agent: error: {exc}", file=sys.stderr)
+        return 1
+
+    def _stop(_signum: int, _frame: object) -> None:
+        host.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    for vid, link in links.items():
+        print(
+            f"tcpf-agent: vehicle {vid} ready (mavlink {getattr(link, 'url', '?')}, "
+            f"zenoh {zs.describe()})",
+            flush=True,
+        )
+    try:
+        host.run(args.duration_s)
+    finally:
+        host.close()
+        session.close()
+    loop = host.stats.summary()
+    print(
+        f"tcpf-agent: stopped after {loop['ticks']} ticks; lateness p99 "
+        f"{loop['lateness_p99_ms']:.2f} ms, missed periods {loop['missed_periods']}",
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

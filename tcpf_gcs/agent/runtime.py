@@ -1,0 +1,151 @@
+"""Real-time hosting of agents: one process, one Zenoh session, one loop, N agents.
+
+:class:`AgentHost` runs one or more :class:`~tcpf_gcs.agent.agent.Agent` in real time on the
+wall clock: every agent ticks once per period (``coord_rate_hz``) against a deadline schedule
+(``k·period`` from the start, so late ticks do not accumulate drift), all sharing the process's
+single :class:`~tcpf_gcs.zenoh_transport.FleetSession`. It measures its own loop: tick lateness
+(jitter), tick duration and missed periods, for the benchmarks and the flight logs.
+
+One agent per process is what a companion computer runs; co-hosting many in one process is
+how a single machine flies a large simulated fleet (DESIGN §5: one Python callback per received
+sample is the cost that matters, and one session per process keeps it down).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tcpf_gcs.agent.agent import Agent
+from tcpf_gcs.agent.flightlog import FlightLog
+from tcpf_gcs.agent.link import VehicleLink
+from tcpf_gcs.clock import Clock, SystemClock
+from tcpf_gcs.scenario import Scenario
+
+__all__ = ["AgentHost", "LoopStats", "coord_receive_patterns"]
+
+
+def coord_receive_patterns(scenario: Scenario, vehicle_ids: list[int]) -> tuple[str, ...]:
+    """Zenoh key patterns (relative to ``tcpf/<fleet>/``) an agent process must receive: the
+    γ of every in-neighbour of its vehicles over the whole schedule, nothing else."""
+    sources: set[int] = set()
+    for v in vehicle_ids:
+        sources |= scenario.schedule.in_neighbours[v]
+    return tuple(f"{j}/coord" for j in sorted(sources))
+
+
+@dataclass
+class LoopStats:
+    """Timing of the host loop (seconds)."""
+
+    ticks: int = 0
+    missed: int = 0
+    """Periods skipped because a tick started more than a whole period late."""
+    lateness_s: list[float] = field(default_factory=list)
+    """Start of each tick minus its deadline (a bounded recent window)."""
+    duration_s: list[float] = field(default_factory=list)
+    """Time spent ticking all agents, per period (a bounded recent window)."""
+    window: int = 20_000
+
+    def record(self, late: float, busy: float) -> None:
+        self.ticks += 1
+        self.lateness_s.append(late)
+        self.duration_s.append(busy)
+        if len(self.lateness_s) > self.window:
+            del self.lateness_s[: self.window // 2]
+            del self.duration_s[: self.window // 2]
+
+    def percentile(self, values: list[float], q: float) -> float:
+        """The ``q``-quantile (0..1) of ``values`` (NaN when empty)."""
+        if not values:
+            return math.nan
+        s = sorted(values)
+        return s[min(len(s) - 1, int(q * len(s)))]
+
+    def summary(self) -> dict[str, float]:
+        """p50/p99/max lateness and duration, in ms, and counts."""
+        return {
+            "ticks": self.ticks,
+            "missed_periods": self.missed,
+            "lateness_p50_ms": 1e3 * self.percentile(self.lateness_s, 0.5),
+            "lateness_p99_ms": 1e3 * self.percentile(self.lateness_s, 0.99),
+            "lateness_max_ms": 1e3 * max(self.lateness_s, default=math.nan),
+            "tick_p50_ms": 1e3 * self.percentile(self.duration_s, 0.5),
+            "tick_p99_ms": 1e3 * self.percentile(self.duration_s, 0.99),
+            "tick_mean_ms": 1e3 * statistics.fmean(self.duration_s)
+            if self.duration_s
+            else math.nan,
+        }
+
+
+class AgentHost:
+    """Agents of one process, ticked in real time.
+
+    Parameters
+    ----------
+    scenario
+        The mission.
+    links
+        One :class:`VehicleLink` per hosted vehicle id.
+    transport
+        The process's session (a FleetSession), shared by the agents.
+    clock
+        Real-time clock (injected for tests).
+    log_dir
+        Where to write ``<log_dir>/<vehicle id>/`` flight logs (``None``: no logs).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        links: dict[int, VehicleLink],
+        transport: object,
+        *,
+        clock: Clock | None = None,
+        log_dir: Path | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.clock = clock if clock is not None else SystemClock()
+        self.period_s = 1.0 / scenario.agent.coord_rate_hz
+        self.agents: dict[int, Agent] = {}
+        for vid, link in links.items():
+            log = FlightLog(log_dir / str(vid)) if log_dir is not None else None
+            self.agents[vid] = Agent(scenario, vid, link, transport, self.clock, log=log)
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return after the current period (thread- and signal-safe)."""
+        self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> LoopStats:
+        """Tick every agent once per period until :meth:`stop` (or ``duration_s``)."""
+        clock = self.clock
+        start = clock.monotonic()
+        k = 0
+        agents = list(self.agents.values())
+        while not self._stop.is_set():
+            deadline = start + k * self.period_s
+            if duration_s is not None and deadline - start >= duration_s:
+                break
+            clock.sleep_until(deadline)
+            t0 = clock.monotonic()
+            for a in agents:
+                a.tick()
+            t1 = clock.monotonic()
+            self.stats.record(t0 - deadline, t1 - t0)
+            k += 1
+            behind = math.floor((t1 - start) / self.period_s) - k
+            if behind > 0:  # skip whole periods rather than bursting to catch up
+                self.stats.missed += behind
+                k += behind
+        return self.stats
+
+    def close(self) -> None:
+        """Close every agent (logs, summaries) and its link."""
+        for a in self.agents.values():
+            a.close({"loop": self.stats.summary()})
+            a.link.close()

@@ -1,0 +1,1 @@
+"""The SITL fleet launcher (``tcpf-fleet``) and process supervision."""

@@ -1,0 +1,153 @@
+"""``tcpf-fleet``: launch a SITL fleet (simulated vehicles + agents + Zenoh), or take it down.
+
+    tcpf-fleet up SCENARIO [--cohost] [--external URL ...] [--port-offset K] [--run-dir D]
+    tcpf-fleet down FLEET_OR_SCENARIO
+
+``up`` runs in the foreground: it prints the fleet's state, reports any child that exits (by
+name, with its exit status; ``--restart`` starts it again) and tears everything down on Ctrl-C,
+SIGTERM or ``tcpf-fleet down``. Exit status: 0 after a clean teardown, 1 if the fleet could not
+come up, 2 bad input (including a port already in use).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from tcpf_gcs.config import ConfigError
+from tcpf_gcs.fleet.launcher import FleetError, FleetLauncher, FleetOptions
+from tcpf_gcs.ports import PortInUseError
+from tcpf_gcs.scenario import load_scenario
+
+__all__ = ["main"]
+
+STATE_DIR = Path("out/fleet")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tcpf-fleet", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    up = sub.add_parser("up", help="launch the fleet of a scenario and supervise it")
+    up.add_argument("scenario")
+    up.add_argument("--cohost", action="store_true", help="one simulator and one agent process")
+    up.add_argument(
+        "--external",
+        nargs="+",
+        metavar="URL",
+        help="attach agents to running vehicles (one MAVLink URL per vehicle)",
+    )
+    up.add_argument("--port-offset", type=int, default=0)
+    up.add_argument("--run-dir", help="default out/runs/<fleet>-sitl-<time>")
+    up.add_argument("--restart", action="store_true", help="restart children that exit")
+    up.add_argument("--signing-key-file", type=Path)
+    up.add_argument("--state-dir", type=Path, default=STATE_DIR)
+    down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
+    down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
+    down.add_argument("--state-dir", type=Path, default=STATE_DIR)
+    down.add_argument("--timeout-s", type=float, default=15.0)
+    return p
+
+
+def _state_path(state_dir: Path, fleet: str) -> Path:
+    return state_dir / f"{fleet}.json"
+
+
+def _up(args: argparse.Namespace) -> int:
+    try:
+        opts = FleetOptions(
+            port_offset=args.port_offset,
+            cohost=args.cohost,
+            external=tuple(args.external or ()),
+            signing_key_file=args.signing_key_file,
+            restart=args.restart,
+        )
+        launcher = FleetLauncher(Path(args.scenario), Path("."), opts)
+        run_dir = (
+            Path(args.run_dir)
+            if args.run_dir
+            else Path("out/runs") / (f"{launcher.fleet}-sitl-{time.strftime('%Y%m%d-%H%M%S')}")
+        )
+        launcher = FleetLauncher(Path(args.scenario), run_dir, opts)
+    except (ConfigError, FleetError) as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    state = _state_path(args.state_dir, launcher.fleet)
+    try:
+        launcher.up()
+    except PortInUseError as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 2
+    except FleetError as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 1
+    args.state_dir.mkdir(parents=True, exist_ok=True)
+    state.write_text(json.dumps({"pid": os.getpid(), "run_dir": str(run_dir)}), encoding="utf-8")
+    print(
+        f"tcpf-fleet: fleet {launcher.fleet!r} up in {launcher.bring_up_s:.1f} s: "
+        f"{launcher.scenario.n} vehicles, Zenoh router {launcher.plan.zenoh_endpoint()}, "
+        f"run directory {run_dir}",
+        flush=True,
+    )
+    try:
+        while not stop.wait(0.2):
+            for e in launcher.poll():
+                what = "restarted" if opts.restart else "not restarted"
+                print(f"tcpf-fleet: {e.describe()} ({what})", flush=True)
+    finally:
+        print("tcpf-fleet: taking the fleet down", flush=True)
+        launcher.down()
+        state.unlink(missing_ok=True)
+    print("tcpf-fleet: down", flush=True)
+    return 0
+
+
+def _down(args: argparse.Namespace) -> int:
+    fleet = args.fleet
+    if fleet.endswith(".toml"):
+        try:
+            fleet = load_scenario(fleet).mission.fleet
+        except ConfigError as exc:
+            print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+            return 2
+    state = _state_path(args.state_dir, fleet)
+    try:
+        pid = int(json.loads(state.read_text())["pid"])
+    except (OSError, ValueError, KeyError):
+        print(f"tcpf-fleet: no running fleet {fleet!r} ({state} not found)", file=sys.stderr)
+        return 1
+    try:
+        os.kill(pid, signal.SIGTERM)
+    except ProcessLookupError:
+        state.unlink(missing_ok=True)
+        print(f"tcpf-fleet: fleet {fleet!r} was not running (stale {state} removed)")
+        return 0
+    deadline = time.monotonic() + args.timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            print(f"tcpf-fleet: fleet {fleet!r} is down")
+            return 0
+        time.sleep(0.1)
+    print(f"tcpf-fleet: launcher {pid} did not stop within {args.timeout_s} s", file=sys.stderr)
+    return 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``tcpf-fleet``."""
+    args = build_parser().parse_args(argv)
+    return _up(args) if args.command == "up" else _down(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

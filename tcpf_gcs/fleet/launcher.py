@@ -1,0 +1,339 @@
+"""The SITL fleet launcher: simulated vehicles, their agents and the Zenoh rendezvous.
+
+:class:`FleetLauncher` brings a scenario's fleet up on one host:
+
+1. ports come from one :class:`~tcpf_gcs.ports.PortPlan` and are checked free first (a taken
+   port is a clear error naming it);
+2. the launcher's own process hosts the fleet's embedded Zenoh router (loopback only,
+   multicast off) — the rendezvous every agent and every ``tcpf-gcs`` joins as a client;
+3. one ``tcpf-sim-vehicle`` process per vehicle (or one co-hosting all, ``cohost``), unless
+   ``external`` MAVLink URLs point the agents at vehicles already running (PX4 SITL, real);
+4. one ``tcpf-agent`` process per vehicle (or one co-hosting all);
+5. it waits, with a bound, until every vehicle reports healthy over Zenoh (agent alive, MAVLink
+   link OK, position known), supervises the children (a crash is reported by name and
+   optionally restarted) and tears everything down, in order, leaving no process and no port.
+
+The run directory receives the scenario copy, ``run.json``, every child's log
+(``processes/*.log``) and the agents' flight logs (``vehicles/<id>/``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shlex
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tcpf_gcs.clock import Clock, SystemClock
+from tcpf_gcs.fleet.supervisor import ChildExit, ManagedProcess, Supervisor
+from tcpf_gcs.ports import PortPlan, check_free
+from tcpf_gcs.scenario import Scenario, load_scenario
+
+__all__ = ["FleetError", "FleetLauncher", "FleetOptions", "VehicleHealth"]
+
+SIM_READY = r"tcpf-sim-vehicle ready sysid="
+AGENT_READY = r"tcpf-agent: vehicle \d+ ready"
+
+
+class FleetError(RuntimeError):
+    """The fleet could not be brought up (the message says which part and why)."""
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """How :class:`FleetLauncher` brings the fleet up."""
+
+    port_offset: int = 0
+    """PortPlan offset (0: PX4 SITL's own ports)."""
+    cohost: bool = False
+    """One simulator process and one agent process for the whole fleet (for scale)."""
+    external: tuple[str, ...] = ()
+    """MAVLink URLs of already-running vehicles, one per vehicle in scenario order: no
+    simulators are started and the agents attach to these."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing key shared by the vehicles and their agents."""
+    restart: bool = False
+    """Restart a child that exits while the fleet is up."""
+    ready_timeout_s: float = 30.0
+    """Bound on each child printing its ready line, s."""
+    healthy_timeout_s: float = 30.0
+    """Bound on every vehicle reporting healthy over Zenoh, s."""
+    python: str = sys.executable
+    """Interpreter for the children."""
+
+
+@dataclass
+class VehicleHealth:
+    """What the launcher's Zenoh session knows of one vehicle."""
+
+    alive: bool = False
+    telemetry_s: float = -math.inf
+    """Receive time of the last Telemetry (launcher clock)."""
+    link_ok: bool = False
+    position_known: bool = False
+    phase: int = 0
+
+    def healthy(self, now_s: float, max_age_s: float = 2.0) -> bool:
+        """Alive, fresh telemetry, MAVLink link OK and position known."""
+        return (
+            self.alive
+            and now_s - self.telemetry_s <= max_age_s
+            and self.link_ok
+            and self.position_known
+        )
+
+
+@dataclass
+class FleetLauncher:
+    """Bring a scenario's fleet up, watch it and take it down (see the module docstring)."""
+
+    scenario_path: Path
+    run_dir: Path
+    options: FleetOptions = field(default_factory=FleetOptions)
+    clock: Clock = field(default_factory=SystemClock)
+
+    def __post_init__(self) -> None:
+        self.scenario_path = Path(self.scenario_path)
+        self.run_dir = Path(self.run_dir)
+        self.scenario: Scenario = load_scenario(self.scenario_path)
+        if not self.scenario.has_trajectories:
+            raise FleetError(f"{self.scenario_path}: every vehicle needs a trajectory to fly")
+        if self.options.external and len(self.options.external) != self.scenario.n:
+            raise FleetError(
+                f"--external needs {self.scenario.n} MAVLink URLs (one per vehicle), got "
+                f"{len(self.options.external)}"
+            )
+        self.plan = PortPlan(offset=self.options.port_offset)
+        self.supervisor = Supervisor(self.run_dir / "processes", env={"OPENBLAS_NUM_THREADS": "1"})
+        self.session = None
+        self.health: dict[int, VehicleHealth] = {
+            v: VehicleHealth() for v in self.scenario.vehicle_ids
+        }
+        self._lock = threading.Lock()
+        self.exits: list[ChildExit] = []
+        self.on_exit: list[Callable[[ChildExit], None]] = []
+
+    # ------------------------------------------------------------------ bring-up
+
+    @property
+    def fleet(self) -> str:
+        return self.scenario.mission.fleet
+
+    def _check_ports(self) -> None:
+        instances = [v - 1 for v in self.scenario.vehicle_ids]
+        udp = []
+        if not self.options.external:  # simulators bind their ports, agents the API ports
+            udp = self.plan.udp_ports(instances)
+            udp += [
+                (self.plan.vehicle(i).offboard_remote, f"vehicle {i + 1} agent MAVLink")
+                for i in instances
+            ]
+        check_free(udp, [(self.plan.zenoh(0), "fleet Zenoh router")])
+
+    def _open_router(self) -> None:
+        from tcpf_gcs.wire import Telemetry
+        from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+
+        settings = ZenohSettings.loopback_router(self.plan.zenoh(0))
+        self.session = FleetSession(self.fleet, settings, clock=self.clock.monotonic)
+        self.session.on(Telemetry, self._on_telemetry)
+        self.session.on_join(lambda v: self._set_alive(v, True))
+        self.session.on_leave(lambda v: self._set_alive(v, False))
+
+    def _set_alive(self, vid: int, alive: bool) -> None:
+        with self._lock:
+            if vid in self.health:
+                self.health[vid].alive = alive
+
+    def _on_telemetry(self, rx: object) -> None:
+        vid = rx.header.sender_id  # type: ignore[attr-defined]
+        body = rx.body  # type: ignore[attr-defined]
+        with self._lock:
+            h = self.health.get(vid)
+            if h is None:
+                return
+            h.telemetry_s = rx.received_s  # type: ignore[attr-defined]
+            h.link_ok = int(body.link_state) == 1
+            h.position_known = not math.isnan(body.position_enu_m[0])
+            h.phase = int(body.phase)
+
+    def _common(self) -> list[str]:
+        args = ["--scenario", str(self.scenario_path), "--port-offset", str(self.plan.offset)]
+        if self.options.signing_key_file is not None:
+            args += ["--signing-key-file", str(self.options.signing_key_file)]
+        return args
+
+    def _start_sims(self) -> list[tuple[ManagedProcess, int]]:
+        py = self.options.python
+        params = [
+            a for k, v in self.scenario.autopilot_params.items() for a in ("--param", f"{k}={v}")
+        ]
+        ids = list(self.scenario.vehicle_ids)
+        started = []
+        if self.options.cohost:
+            if ids != list(range(ids[0], ids[0] + len(ids))):
+                raise FleetError("--cohost needs consecutive vehicle ids")
+            argv = [
+                py,
+                "-m",
+                "sim_vehicles.cli",
+                "--instance",
+                str(ids[0] - 1),
+                "--count",
+                str(len(ids)),
+                *self._common(),
+                *params,
+            ]
+            started.append((self.supervisor.start("simulators", argv, ready=SIM_READY), len(ids)))
+        else:
+            for vid in ids:
+                argv = [
+                    py,
+                    "-m",
+                    "sim_vehicles.cli",
+                    "--instance",
+                    str(vid - 1),
+                    *self._common(),
+                    *params,
+                ]
+                p = self.supervisor.start(f"vehicle {vid} simulator", argv, ready=SIM_READY)
+                started.append((p, 1))
+        return started
+
+    def _start_agents(self) -> list[tuple[ManagedProcess, int]]:
+        py = self.options.python
+        ids = list(self.scenario.vehicle_ids)
+        logs = ["--log-dir", str(self.run_dir / "vehicles")]
+        ext = list(self.options.external)
+        started = []
+        if self.options.cohost:
+            argv = [py, "-m", "tcpf_gcs.agent.cli", *self._common(), *logs]
+            for k, vid in enumerate(ids):
+                argv += ["--vehicle", str(vid)] + (["--mavlink", ext[k]] if ext else [])
+            started.append((self.supervisor.start("agents", argv, ready=AGENT_READY), len(ids)))
+        else:
+            for k, vid in enumerate(ids):
+                argv = [
+                    py,
+                    "-m",
+                    "tcpf_gcs.agent.cli",
+                    *self._common(),
+                    *logs,
+                    "--vehicle",
+                    str(vid),
+                ] + (["--mavlink", ext[k]] if ext else [])
+                p = self.supervisor.start(f"vehicle {vid} agent", argv, ready=AGENT_READY)
+                started.append((p, 1))
+        return started
+
+    def _wait_ready(self, started: list[tuple[ManagedProcess, int]], what: str) -> None:
+        deadline = time.monotonic() + self.options.ready_timeout_s
+        for proc, count in started:
+            left = max(0.1, deadline - time.monotonic())
+            if not proc.wait_ready(count, left):
+                state = "exited" if proc.popen.poll() is not None else "is not ready"
+                raise FleetError(
+                    f"{proc.name} {state} after {self.options.ready_timeout_s:.0f} s "
+                    f"({what}); its log {proc.log_path} ends with:\n{proc.tail()}"
+                )
+
+    def up(self) -> None:
+        """Start everything and wait until every vehicle is healthy (FleetError otherwise)."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "scenario.toml").write_text(self.scenario.text, encoding="utf-8")
+        self._check_ports()
+        t_start = time.monotonic()
+        try:
+            self._open_router()
+            # Start simulators and agents together: an agent waits for its vehicle's heartbeat.
+            sims = [] if self.options.external else self._start_sims()
+            agents = self._start_agents()
+            self._wait_ready(sims, "simulated vehicles")
+            self._wait_ready(agents, "coordination agents")
+            self.wait_healthy(self.options.healthy_timeout_s)
+        except BaseException:
+            self.down()
+            raise
+        self.bring_up_s = time.monotonic() - t_start
+        self._write_state()
+
+    def wait_healthy(self, timeout_s: float) -> None:
+        """Wait until every vehicle is healthy; FleetError naming the ones that are not."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            now = self.clock.monotonic()
+            with self._lock:
+                bad = [v for v, h in self.health.items() if not h.healthy(now)]
+            if not bad:
+                return
+            exited = self.poll()
+            if exited:
+                raise FleetError("; ".join(e.describe() for e in exited))
+            if time.monotonic() > deadline:
+                with self._lock:
+                    detail = ", ".join(
+                        f"vehicle {v} ({self._why(self.health[v], now)})" for v in bad
+                    )
+                raise FleetError(f"not healthy after {timeout_s:.0f} s: {detail}")
+            time.sleep(0.05)
+
+    @staticmethod
+    def _why(h: VehicleHealth, now: float) -> str:
+        if not h.alive:
+            return "agent not alive on Zenoh"
+        if now - h.telemetry_s > 2.0:
+            return "no telemetry"
+        if not h.link_ok:
+            return "MAVLink link to the vehicle not up"
+        return "position unknown (no EKF origin yet)"
+
+    def _write_state(self) -> None:
+        state = {
+            "kind": "sitl",
+            "fleet": self.fleet,
+            "scenario": str(self.scenario_path),
+            "vehicles": list(self.scenario.vehicle_ids),
+            "port_offset": self.plan.offset,
+            "zenoh_router": self.plan.zenoh_endpoint(),
+            "launcher_pid": os.getpid(),
+            "processes": {n: p.pid for n, p in self.supervisor.processes.items()},
+            "commands": {n: shlex.join(p.argv) for n, p in self.supervisor.processes.items()},
+            "bring_up_s": self.bring_up_s,
+        }
+        path = self.run_dir / "run.json"
+        existing = json.loads(path.read_text()) if path.exists() else {}
+        existing.update(state)
+        path.write_text(json.dumps(existing, indent=2), encoding="utf-8")
+
+    def record(self, **entries: object) -> None:
+        """Merge ``entries`` into ``run.json`` (mission start, arrivals, ...)."""
+        path = self.run_dir / "run.json"
+        state = json.loads(path.read_text()) if path.exists() else {}
+        state.update(entries)
+        path.write_text(json.dumps(state, indent=2, default=str), encoding="utf-8")
+
+    # ------------------------------------------------------------------ supervision
+
+    def poll(self) -> list[ChildExit]:
+        """Children that exited since the last call (restarted if ``options.restart``)."""
+        exited = self.supervisor.poll()
+        for e in exited:
+            self.exits.append(e)
+            for cb in self.on_exit:
+                cb(e)
+            if self.options.restart and self.session is not None:
+                self.supervisor.restart(e.name)
+        return exited
+
+    def down(self, timeout_s: float = 8.0) -> None:
+        """Stop agents first (they write their logs), then simulators; close the router."""
+        self.supervisor.stop_all(timeout_s, order=lambda n: 0 if "agent" in n else 1)
+        if self.session is not None:
+            self.session.close()
+            self.session = None

@@ -1,0 +1,1 @@
+"""The ground station: fleet view, mission sequencing, CLI commands (over Zenoh only)."""

@@ -1,0 +1,196 @@
+"""Mission sequencing over Zenoh: arm → takeoff → prepare → start → arrival → land.
+
+:func:`run_mission` is what ``tcpf-gcs mission run`` and ``make demo`` do. Every step sends a
+command to every vehicle and checks every reply (a refusal names the vehicle and stops the
+mission), then waits, with a bound, for the fleet's telemetry to show the step done.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from tcpf_gcs.gcs.fleet_view import FleetView
+from tcpf_gcs.scenario import Scenario
+from tcpf_gcs.wire import AgentPhase, Command, EventLevel, LandedState, Reply
+
+__all__ = ["MissionError", "MissionOutcome", "run_mission", "start_points_enu"]
+
+Progress = Callable[[str], None]
+
+
+class MissionError(RuntimeError):
+    """A mission step failed; the message names the vehicles and what they said."""
+
+
+@dataclass
+class MissionOutcome:
+    """What :func:`run_mission` observed."""
+
+    t0_utc_ns: int = 0
+    arrival_s: dict[int, float] = field(default_factory=dict)
+    """Mission time at which each vehicle's γ reached t_f, interpolated between the last
+    telemetry before and the first after (the agents' own logs have the exact instants)."""
+    steps_s: dict[str, float] = field(default_factory=dict)
+    """Wall time of each step."""
+
+
+def start_points_enu(scenario: Scenario) -> dict[int, tuple[float, float, float]]:
+    """p_d(0) + initial offset of every vehicle (where PREPARE flies it)."""
+    out = {}
+    for v in scenario.vehicles:
+        p0 = scenario.trajectory(v.id).control_points_enu_m[0]
+        off = v.initial_offset_enu_m
+        out[v.id] = (p0[0] + off[0], p0[1] + off[1], p0[2] + off[2])
+    return out
+
+
+def _check(replies: dict[int, Reply], step: str) -> None:
+    bad = {v: r for v, r in replies.items() if not r.ok}
+    if bad:
+        detail = "; ".join(f"{r.status.name}: {r.message}" for r in bad.values())
+        raise MissionError(f"{step} failed for vehicle(s) {sorted(bad)}: {detail}")
+
+
+def _wait(
+    view: FleetView,
+    ids: list[int],
+    ok: Callable[[Any], bool],
+    timeout_s: float,
+    what: str,
+    poll_s: float = 0.05,
+) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        snap = view.snapshot()
+        pending = [v for v in ids if v not in snap or not ok(snap[v].telemetry)]
+        if not pending:
+            return
+        if time.monotonic() > deadline:
+            raise MissionError(f"{what}: vehicle(s) {pending} not there after {timeout_s:.0f} s")
+        time.sleep(poll_s)
+
+
+def run_mission(
+    session: Any,
+    scenario: Scenario,
+    view: FleetView,
+    *,
+    progress: Progress = lambda _msg: None,
+    start_lead_s: float = 2.0,
+    land: bool = True,
+    hold_after_s: float = 1.0,
+    takeoff_alt_m: float = 5.0,
+    wall_ns: Callable[[], int] = time.time_ns,
+) -> MissionOutcome:
+    """Fly ``scenario`` with the agents reachable through ``session``.
+
+    The vehicles take off to ``takeoff_alt_m`` (AUTO.TAKEOFF at PX4's slow takeoff speed),
+    then PREPARE flies each in OFFBOARD to its start point; mission time 0 is announced
+    ``start_lead_s`` ahead.
+
+    Raises
+    ------
+    MissionError
+        When a vehicle refuses a step or does not complete it in time (the fleet is then
+        commanded to HOLD, so nothing keeps flying a half-started mission).
+    """
+    ids = list(scenario.vehicle_ids)
+    out = MissionOutcome()
+    t_f = scenario.mission.t_f_s
+
+    def step(name: str, fn: Callable[[], None]) -> None:
+        t = time.monotonic()
+        progress(name)
+        view.record(EventLevel.INFO, f"GCS: {name}")
+        fn()
+        out.steps_s[name] = time.monotonic() - t
+
+    def arm() -> None:
+        _check(session.command(ids, Command.arm(), timeout_s=3.0), "ARM")
+
+    def takeoff() -> None:
+        alt = takeoff_alt_m
+        _check(session.command(ids, Command.takeoff(alt), timeout_s=3.0), "TAKEOFF")
+        _wait(
+            view,
+            ids,
+            lambda t: (
+                t.landed_state == LandedState.IN_AIR
+                and abs(t.velocity_enu_m_s[2]) < 0.3
+                and t.position_enu_m[2] > 0.8 * alt
+            ),
+            60.0,
+            f"takeoff to {alt:g} m",
+        )
+
+    def prepare() -> None:
+        _check(session.command(ids, Command.prepare(), timeout_s=6.0), "PREPARE")
+        _wait(view, ids, lambda t: t.phase == AgentPhase.READY, 90.0, "at the start points")
+
+    def start() -> None:
+        out.t0_utc_ns = wall_ns() + round(start_lead_s * 1e9)
+        _check(session.command(ids, Command.start(out.t0_utc_ns), timeout_s=2.0), "START")
+
+    def fly() -> None:
+        deadline = time.monotonic() + start_lead_s + 2.5 * t_f
+        before: dict[int, tuple[float, float]] = {}  # last (mission time, γ) with γ < t_f
+        last_report = -math.inf
+        while True:
+            snap = view.snapshot()
+            for v in ids:
+                s = snap.get(v)
+                if (
+                    s is None
+                    or v in out.arrival_s
+                    or math.isnan(s.mission_time_s)
+                    or math.isnan(s.telemetry.gamma)
+                ):
+                    continue
+                t, g = s.mission_time_s, s.telemetry.gamma
+                if g < t_f:
+                    before[v] = (t, g)
+                elif v in before:
+                    t0, g0 = before[v]
+                    out.arrival_s[v] = t0 + (t_f - g0) * (t - t0) / (g - g0) if g > g0 else t
+                else:
+                    out.arrival_s[v] = t
+            if len(out.arrival_s) == len(ids):
+                return
+            # γ_i − t_i removes the skew between snapshots taken at different instants.
+            lag = [
+                snap[v].telemetry.gamma - snap[v].mission_time_s
+                for v in ids
+                if v in snap and not math.isnan(snap[v].telemetry.gamma)
+            ]
+            mt = max((snap[v].mission_time_s for v in ids if v in snap), default=math.nan)
+            if lag and not math.isnan(mt) and mt - last_report >= 2.0:
+                last_report = mt
+                progress(
+                    f"mission time {mt:5.1f} s: coordination error "
+                    f"max|γ_i − γ_j| ≈ {(max(lag) - min(lag)) * 1000:.1f} ms"
+                )
+            if time.monotonic() > deadline:
+                missing = sorted(set(ids) - set(out.arrival_s))
+                raise MissionError(f"vehicle(s) {missing} did not arrive in time")
+            time.sleep(0.02)
+
+    try:
+        step("arm", arm)
+        step("takeoff", takeoff)
+        step("prepare", prepare)
+        step("start", start)
+        step("fly", fly)
+        time.sleep(hold_after_s)
+        if land:
+            step(
+                "land", lambda: _check(session.command(ids, Command.land(), timeout_s=3.0), "LAND")
+            )
+    except MissionError as exc:
+        view.record(EventLevel.ERROR, f"GCS: {exc}")
+        session.command(ids, Command.hold(), timeout_s=2.0)
+        raise
+    return out
