@@ -11,9 +11,10 @@
 * a **land detector** (low thrust and small velocity for ``LNDMC_TRIG_TIME``) and PX4's
   takeoff state machine (spool-up, ready, thrust ramp, flight);
 * the **controllers** of :mod:`sim_vehicles.controllers`: position/velocity at
-  ``position_loop_hz`` (PX4 runs them on each EKF output, ~100 Hz), attitude and rates at
-  every call, then the quad-X mixer, whose rotor thrust fractions are turned into rotor
-  speed commands (thrust ∝ speed², i.e. PX4 with ``THR_MDL_FAC = 1``).
+  ``position_loop_hz`` (PX4 runs them on each EKF output, ~100 Hz), attitude at
+  ``attitude_loop_hz`` (200 Hz), rates and the quad-X mixer at every call (the physics
+  rate); rotor thrust fractions become rotor speed commands (thrust ∝ speed², i.e. PX4
+  with ``THR_MDL_FAC = 1``).
 
 No wall clock is read: every method takes the time ``now_s`` (simulation seconds since
 boot). Commands return :class:`~sim_vehicles.px4.MavResult`, the value a COMMAND_ACK carries.
@@ -188,6 +189,7 @@ class _RtlPhase(IntEnum):
 
 
 _ARMING_PREVENTED = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL)
+_GYRO_D_TAU_S = 1.0 / (2.0 * math.pi * 30.0)  # angular-acceleration filter (30 Hz)
 _FAILSAFE_HOLD_ACTIONS = (0, 1, 2, 5)
 
 
@@ -202,16 +204,27 @@ class Autopilot:
         The airframe: rotor speed limits map thrust fractions to rotor speed commands.
     position_loop_hz
         Rate of the position/velocity controller, the land detector and the mode logic.
+    attitude_loop_hz
+        Rate of the attitude controller (PX4 runs it on each attitude estimate, ~250 Hz);
+        the rate controller and mixer run at every :meth:`update`.
     """
 
     def __init__(
-        self, params: ParameterStore, model: QuadrotorParams, *, position_loop_hz: float = 100.0
+        self,
+        params: ParameterStore,
+        model: QuadrotorParams,
+        *,
+        position_loop_hz: float = 100.0,
+        attitude_loop_hz: float = 200.0,
     ) -> None:
         if not position_loop_hz > 0.0:
             raise ValueError(f"position_loop_hz must be > 0, got {position_loop_hz}")
+        if not attitude_loop_hz > 0.0:
+            raise ValueError(f"attitude_loop_hz must be > 0, got {attitude_loop_hz}")
         self.params = params
         self._model = model
         self._outer_dt = 1.0 / position_loop_hz
+        self._att_dt = 1.0 / attitude_loop_hz
         self._w_max = model.rotor_speed_max_rad_s
         self._w_idle = model.rotor_speed_min_rad_s
         self._version = -1
@@ -254,6 +267,7 @@ class Autopilot:
         self._reposition: tuple[Vec3, float | None] | None = None
         self._land_vz = 0.0
         self._next_outer = -math.inf
+        self._next_att = -math.inf
         self._last_outer: float | None = None
         self._last_inner: float | None = None
         self._prev_vel: Vec3 | None = None
@@ -531,12 +545,14 @@ class Autopilot:
         self._last_inner = now_s
         # Angular acceleration for the rate D term (finite difference, 30 Hz low-pass).
         rates = est.rates_frd_rad_s
-        if self._prev_rates is not None and dt_in > 0.0:
-            alpha = dt_in / (dt_in + 1.0 / (2.0 * math.pi * 30.0))
+        pr = self._prev_rates
+        if pr is not None and dt_in > 0.0:
+            alpha = dt_in / (dt_in + _GYRO_D_TAU_S)
             aa = self._ang_acc
-            pr = self._prev_rates
-            for k in range(3):
-                aa[k] += alpha * ((rates[k] - pr[k]) / dt_in - aa[k])
+            inv = 1.0 / dt_in
+            aa[0] += alpha * ((rates[0] - pr[0]) * inv - aa[0])
+            aa[1] += alpha * ((rates[1] - pr[1]) * inv - aa[1])
+            aa[2] += alpha * ((rates[2] - pr[2]) * inv - aa[2])
         self._prev_rates = rates
 
         if now_s >= self._next_outer - 1e-9:
@@ -551,7 +567,8 @@ class Autopilot:
             self._rate_ctl.reset()
             self.rotor_commands_rad_s = (0.0, 0.0, 0.0, 0.0)
             return self.rotor_commands_rad_s
-        if not self._rate_mode:
+        if not self._rate_mode and now_s >= self._next_att - 1e-9:
+            self._next_att = max(self._next_att + self._att_dt, now_s)
             self.rates_sp = attitude_rate_setpoint(
                 est.q_wxyz, self.q_sp, self.yawspeed_ff, self._att_gains
             )
@@ -563,7 +580,7 @@ class Autopilot:
             torque = self._rate_ctl.update(
                 rates,
                 self.rates_sp,
-                (self._ang_acc[0], self._ang_acc[1], self._ang_acc[2]),
+                self._ang_acc,
                 self._rate_gains,
                 dt_in,
                 self.landed,

@@ -8,6 +8,7 @@ voltage sags by ``I · battery_resistance_ohm``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from sim_vehicles.params import QuadrotorParams
@@ -50,8 +51,8 @@ class Battery:
         """Drain the battery over ``dt_s`` at the given thrust (fraction of the weight)."""
         p = self._p
         current = p.battery_avionics_current_a
-        if armed:
-            current += p.battery_hover_current_a * max(thrust_to_weight, 0.0) ** 1.5
+        if armed and thrust_to_weight > 0.0:
+            current += p.battery_hover_current_a * thrust_to_weight * math.sqrt(thrust_to_weight)
         self._current_a = current
         self._consumed_mah = min(self._consumed_mah + current * dt_s / 3.6, p.battery_capacity_mah)
 

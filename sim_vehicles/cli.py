@@ -85,6 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="initial autopilot parameter (repeatable), e.g. COM_OBL_RC_ACT=4",
     )
     p.add_argument(
+        "--steps-per-tick",
+        type=int,
+        default=4,
+        help="physics steps per I/O iteration (default 4: 100 Hz I/O at 400 Hz physics)",
+    )
+    p.add_argument(
         "--stepper",
         choices=("auto", "scalar", "batched"),
         default="auto",
@@ -165,7 +171,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         stepper = {"auto": None, "scalar": False, "batched": True}[args.stepper]
         try:
             host = VehicleHost(
-                vehicles, endpoints, clock=time.monotonic, speedup=args.speedup, batched=stepper
+                vehicles,
+                endpoints,
+                clock=time.monotonic,
+                speedup=args.speedup,
+                batched=stepper,
+                steps_per_tick=args.steps_per_tick,
             )
         except ValueError as exc:
             return _fail(str(exc))

@@ -164,7 +164,7 @@ class PositionController:
         self,
         pos: Vec3,
         vel: Vec3,
-        vel_dot: Vec3,
+        vel_dot: Vec3 | list[float],
         pos_sp: Vec3,
         vel_ff: Vec3,
         acc_ff: Vec3,
@@ -178,81 +178,96 @@ class PositionController:
         """One control step; returns the thrust vector setpoint (NED, normalised).
 
         ``pos_sp``, ``vel_ff``, ``acc_ff`` components may be ``nan`` (not controlled); each
-        axis must have at least one finite component (checked by the caller).
+        axis must have at least one finite component (checked by the caller). Components are
+        finite or nan (``x != x`` is the nan test); the three axes are written out.
         """
+        kx, _, kz = g.pos_p
         # --- position control: P with feed-forward velocity.
-        vsp = list(vel_ff)
-        vpos = [0.0, 0.0, 0.0]
-        for i in range(3):
-            if _finite(pos_sp[i]):
-                e = (pos_sp[i] - pos[i]) * g.pos_p[i]
-                vpos[i] = e
-                vsp[i] = vsp[i] + e if _finite(vsp[i]) else e
-        if _finite(vsp[0]) and _finite(vsp[1]):
-            vsp[0], vsp[1] = constrain_xy(
-                (vpos[0], vpos[1]), (vsp[0] - vpos[0], vsp[1] - vpos[1]), vel_max_xy
-            )
-        if _finite(vsp[2]):
-            vsp[2] = min(max(vsp[2], -vel_max_up), vel_max_down)
-        self.vel_sp = (vsp[0], vsp[1], vsp[2])
+        sx, sy, sz = pos_sp
+        vx, vy, vz = vel_ff
+        ex = ey = ez = 0.0
+        if sx == sx:
+            ex = (sx - pos[0]) * kx
+            vx = vx + ex if vx == vx else ex
+        if sy == sy:
+            ey = (sy - pos[1]) * kx
+            vy = vy + ey if vy == vy else ey
+        if sz == sz:
+            ez = (sz - pos[2]) * kz
+            vz = vz + ez if vz == vz else ez
+        if vx == vx and vy == vy:
+            vx, vy = constrain_xy((ex, ey), (vx - ex, vy - ey), vel_max_xy)
+        if vz == vz:
+            vz = -vel_max_up if vz < -vel_max_up else (vel_max_down if vz > vel_max_down else vz)
+        self.vel_sp = (vx, vy, vz)
 
         # --- velocity control: PID, added to the acceleration feed-forward.
         vi = self.vel_int
         vi[2] = min(max(vi[2], -GRAVITY_M_S2), GRAVITY_M_S2)
-        verr = [NAN, NAN, NAN]
-        acc = list(acc_ff)
-        for i in range(3):
-            if _finite(vsp[i]):
-                verr[i] = vsp[i] - vel[i]
-                a = verr[i] * g.vel_p[i] + vi[i] - vel_dot[i] * g.vel_d[i]
-                acc[i] = acc[i] + a if _finite(acc[i]) else a
-        for i in range(3):
-            if not _finite(acc[i]):
-                acc[i] = 0.0
-        self.acc_sp = (acc[0], acc[1], acc[2])
+        pxy, _, pz = g.vel_p
+        dxy, _, dz = g.vel_d
+        ax, ay, az = acc_ff
+        ux = uy = uz = NAN  # velocity errors
+        if vx == vx:
+            ux = vx - vel[0]
+            a = ux * pxy + vi[0] - vel_dot[0] * dxy
+            ax = ax + a if ax == ax else a
+        if vy == vy:
+            uy = vy - vel[1]
+            a = uy * pxy + vi[1] - vel_dot[1] * dxy
+            ay = ay + a if ay == ay else a
+        if vz == vz:
+            uz = vz - vel[2]
+            a = uz * pz + vi[2] - vel_dot[2] * dz
+            az = az + a if az == az else a
+        if ax != ax:
+            ax = 0.0
+        if ay != ay:
+            ay = 0.0
+        if az != az:
+            az = 0.0
+        self.acc_sp = (ax, ay, az)
 
         # --- acceleration to thrust (PX4 _accelerationControl).
         ht = g.hover_thrust
-        zsf = -GRAVITY_M_S2 + acc[2]
-        bz = (-acc[0], -acc[1], -zsf)
-        n = math.sqrt(bz[0] * bz[0] + bz[1] * bz[1] + bz[2] * bz[2])
-        bz = (0.0, 0.0, 1.0) if n < 1e-9 else (bz[0] / n, bz[1] / n, bz[2] / n)
+        b0, b1, b2 = -ax, -ay, GRAVITY_M_S2 - az
+        n = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        bz = (0.0, 0.0, 1.0) if n < 1e-9 else (b0 / n, b1 / n, b2 / n)
         bz = limit_tilt(bz, g.tilt_max_rad)
-        thrust_ned_z = acc[2] * (ht / GRAVITY_M_S2) - ht
+        thrust_ned_z = az * (ht / GRAVITY_M_S2) - ht
         cos_ned_body = bz[2]
         collective = min(thrust_ned_z / cos_ned_body, -thr_min) if cos_ned_body > 0 else -thr_min
-        thr = [bz[0] * collective, bz[1] * collective, bz[2] * collective]
+        t0, t1, t2 = bz[0] * collective, bz[1] * collective, bz[2] * collective
 
         # --- anti-windup and thrust saturation (PX4 _velocityControl).
-        if _finite(verr[2]) and (
-            (thr[2] >= -thr_min and verr[2] >= 0.0) or (thr[2] <= -g.thr_max and verr[2] <= 0.0)
-        ):
-            verr[2] = 0.0
-        txy = math.hypot(thr[0], thr[1])
-        tmax2 = g.thr_max * g.thr_max
+        thr_max = g.thr_max
+        if uz == uz and ((t2 >= -thr_min and uz >= 0.0) or (t2 <= -thr_max and uz <= 0.0)):
+            uz = 0.0
+        txy = math.hypot(t0, t1)
+        tmax2 = thr_max * thr_max
         alloc_h = min(txy, g.thr_xy_margin)
-        thr[2] = max(thr[2], -math.sqrt(max(tmax2 - alloc_h * alloc_h, 0.0)))
-        txy_max2 = tmax2 - thr[2] * thr[2]
+        t2 = max(t2, -math.sqrt(max(tmax2 - alloc_h * alloc_h, 0.0)))
+        txy_max2 = tmax2 - t2 * t2
         txy_max = math.sqrt(txy_max2) if txy_max2 > 0.0 else 0.0
         if txy > txy_max:
-            thr[0] = thr[0] / txy * txy_max
-            thr[1] = thr[1] / txy * txy_max
+            t0 = t0 / txy * txy_max
+            t1 = t1 / txy * txy_max
         # Tracking anti-windup in the horizontal plane.
         k = GRAVITY_M_S2 / ht
-        prod0, prod1 = thr[0] * k, thr[1] * k
-        if acc[0] * acc[0] + acc[1] * acc[1] > prod0 * prod0 + prod1 * prod1:
+        prod0, prod1 = t0 * k, t1 * k
+        if ax * ax + ay * ay > prod0 * prod0 + prod1 * prod1:
             lim0, lim1 = prod0, prod1
         else:
-            lim0, lim1 = acc[0], acc[1]
-        arw = 2.0 / g.vel_p[0]
-        if _finite(verr[0]):
-            verr[0] -= arw * (acc[0] - lim0)
-        if _finite(verr[1]):
-            verr[1] -= arw * (acc[1] - lim1)
-        for i in range(3):
-            if _finite(verr[i]):
-                vi[i] += verr[i] * g.vel_i[i] * dt
-        return (thr[0], thr[1], thr[2])
+            lim0, lim1 = ax, ay
+        arw = 2.0 / pxy
+        ixy, _, iz = g.vel_i
+        if ux == ux:
+            vi[0] += (ux - arw * (ax - lim0)) * ixy * dt
+        if uy == uy:
+            vi[1] += (uy - arw * (ay - lim1)) * ixy * dt
+        if uz == uz:
+            vi[2] += uz * iz * dt
+        return (t0, t1, t2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,7 +381,7 @@ class RateController:
         self,
         rates: Vec3,
         rates_sp: Vec3,
-        ang_accel: Vec3,
+        ang_accel: Vec3 | list[float],
         g: RateGains,
         dt: float,
         landed: bool,
@@ -375,22 +390,32 @@ class RateController:
     ) -> Vec3:
         """Normalised torque setpoint; integrators frozen while landed."""
         ri = self.rate_int
-        out = [0.0, 0.0, 0.0]
-        for k in range(3):
-            e = rates_sp[k] - rates[k]
-            out[k] = g.p[k] * e + ri[k] - g.d[k] * ang_accel[k]
-            if landed:
-                continue
-            if (sat_pos[k] and e > 0.0) or (sat_neg[k] and e < 0.0):
-                continue
-            # PX4 reduces integration for large errors (i_factor).
-            f = e / math.radians(400.0)
-            f = max(0.0, 1.0 - f * f)
-            v = ri[k] + f * g.i[k] * e * dt
-            lim = g.int_lim[k]
-            if -lim < v < lim:
-                ri[k] = v
-        return (out[0], out[1], out[2])
+        gp, gi, gd = g.p, g.i, g.d
+        e0 = rates_sp[0] - rates[0]
+        e1 = rates_sp[1] - rates[1]
+        e2 = rates_sp[2] - rates[2]
+        out = (
+            gp[0] * e0 + ri[0] - gd[0] * ang_accel[0],
+            gp[1] * e1 + ri[1] - gd[1] * ang_accel[1],
+            gp[2] * e2 + ri[2] - gd[2] * ang_accel[2],
+        )
+        if not landed:
+            for k, e in ((0, e0), (1, e1), (2, e2)):
+                if (sat_pos[k] and e > 0.0) or (sat_neg[k] and e < 0.0):
+                    continue
+                # PX4 reduces integration for large errors (i_factor).
+                f = e * _INV_400_DEG
+                f = 1.0 - f * f
+                if f <= 0.0:
+                    continue
+                v = ri[k] + f * gi[k] * e * dt
+                lim = g.int_lim[k]
+                if -lim < v < lim:
+                    ri[k] = v
+        return out
+
+
+_INV_400_DEG = 1.0 / math.radians(400.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -134,12 +134,19 @@ class ModelConstants:
     drag_n_s_m: Vec3
     rotor_drag: float
     rotor_speed_max_rad_s: float
+    arm_xy_m: float
+    """|x| = |y| of every rotor in the quad-X layout, m."""
+    inv_inertia: Vec3
+    """1 / inertia per axis."""
+    gyro_coupling: Vec3
+    """(Iz − Iy, Ix − Iz, Iy − Ix): ω × Iω = (c_x q r, c_y r p, c_z p q)."""
 
 
 @lru_cache(maxsize=64)
 def model_constants(params: QuadrotorParams) -> ModelConstants:
     """The :class:`ModelConstants` of a parameter set (cached: params are frozen)."""
     lay = rotor_layout(params.arm_length_m)
+    ix, iy, iz = (float(v) for v in params.inertia_kg_m2)
     return ModelConstants(
         mass_kg=params.mass_kg,
         inertia_kg_m2=tuple(float(v) for v in params.inertia_kg_m2),  # type: ignore[arg-type]
@@ -152,6 +159,9 @@ def model_constants(params: QuadrotorParams) -> ModelConstants:
         drag_n_s_m=tuple(float(v) for v in params.linear_drag_n_s_m),  # type: ignore[arg-type]
         rotor_drag=params.rotor_drag_coeff_s,
         rotor_speed_max_rad_s=params.rotor_speed_max_rad_s,
+        arm_xy_m=lay[0][0],
+        inv_inertia=(1.0 / ix, 1.0 / iy, 1.0 / iz),
+        gyro_coupling=(iz - iy, ix - iz, iy - ix),
     )
 
 
@@ -249,8 +259,9 @@ def step_flat(
 ) -> tuple[float, ...]:
     """One RK4 step of the flat state, then quaternion renormalisation and ground contact.
 
-    The arithmetic is :func:`derivative` evaluated at the four RK4 stages, unrolled on local
-    floats (the position does not enter the derivative, so stages carry 14 values).
+    The arithmetic is :func:`derivative` at the four RK4 stages, unrolled on local floats and
+    specialised to the quad-X layout (the position does not enter the derivative, so stages
+    carry 14 values). :class:`BatchedDynamics` and :func:`derivative` are the general forms.
 
     Parameters
     ----------
@@ -273,15 +284,16 @@ def step_flat(
     wn, we, wd = wind_ned
     kt = c.thrust_coeff
     km = c.torque_coeff_m
-    rx0, rx1, rx2, rx3 = c.rotor_x_m
-    ry0, ry1, ry2, ry3 = c.rotor_y_m
-    sp0, sp1, sp2, sp3 = c.rotor_spin
+    ax = c.arm_xy_m
     dg0, dg1, dg2 = c.drag_n_s_m
     krd = c.rotor_drag
     inv_m = 1.0 / c.mass_kg
-    ix, iy, iz = c.inertia_kg_m2
+    inv_ix, inv_iy, inv_iz = c.inv_inertia
+    cx, cy, cz = c.gyro_coupling
     it = c.inv_tau_s
     g = GRAVITY_M_S2
+    h = dt_s
+    h2 = 0.5 * h
 
     (pn0, pe0, pd0, vn0, ve0, vd0, qw0, qx0, qy0, qz0, p0, q0, r0, o10, o20, o30, o40) = x
     vn, ve, vd, qw, qx, qy, qz, p, q, r, o1, o2, o3, o4 = (
@@ -300,97 +312,213 @@ def step_flat(
         o30,
         o40,
     )
-    # Weighted sums of the stage derivatives (k1 + 2 k2 + 2 k3 + k4).
-    spn = spe = spd = svn = sve = svd = 0.0
-    sqw = sqx = sqy = sqz = sp_ = sq_ = sr_ = so1 = so2 = so3 = so4 = 0.0
-    h = dt_s
-    for weight, advance in ((1.0, 0.5 * h), (2.0, 0.5 * h), (2.0, h), (1.0, 0.0)):
-        t1 = kt * o1 * o1
-        t2 = kt * o2 * o2
-        t3 = kt * o3 * o3
-        t4 = kt * o4 * o4
-        tau_x = -(ry0 * t1 + ry1 * t2 + ry2 * t3 + ry3 * t4)
-        tau_y = rx0 * t1 + rx1 * t2 + rx2 * t3 + rx3 * t4
-        tau_z = km * (sp0 * t1 + sp1 * t2 + sp2 * t3 + sp3 * t4)
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r01 = 2.0 * (qx * qy - qw * qz)
-        r02 = 2.0 * (qx * qz + qw * qy)
-        r10 = 2.0 * (qx * qy + qw * qz)
-        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r12 = 2.0 * (qy * qz - qw * qx)
-        r20 = 2.0 * (qx * qz - qw * qy)
-        r21 = 2.0 * (qy * qz + qw * qx)
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        an = vn - wn
-        ae = ve - we
-        ad = vd - wd
-        bu = r00 * an + r10 * ae + r20 * ad
-        bv = r01 * an + r11 * ae + r21 * ad
-        bw = r02 * an + r12 * ae + r22 * ad
-        kd = krd * (o1 + o2 + o3 + o4)
-        fx = -(dg0 + kd) * bu
-        fy = -(dg1 + kd) * bv
-        fz = -dg2 * bw - (t1 + t2 + t3 + t4)
-        dvn = (r00 * fx + r01 * fy + r02 * fz) * inv_m
-        dve = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-        dvd = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-        dp = (tau_x - (q * iz * r - r * iy * q)) / ix
-        dq = (tau_y - (r * ix * p - p * iz * r)) / iy
-        dr = (tau_z - (p * iy * q - q * ix * p)) / iz
-        dqw = -0.5 * (qx * p + qy * q + qz * r)
-        dqx = 0.5 * (qw * p + qy * r - qz * q)
-        dqy = 0.5 * (qw * q - qx * r + qz * p)
-        dqz = 0.5 * (qw * r + qx * q - qy * p)
-        do1 = (u1 - o1) * it
-        do2 = (u2 - o2) * it
-        do3 = (u3 - o3) * it
-        do4 = (u4 - o4) * it
-        spn += weight * vn
-        spe += weight * ve
-        spd += weight * vd
-        svn += weight * dvn
-        sve += weight * dve
-        svd += weight * dvd
-        sqw += weight * dqw
-        sqx += weight * dqx
-        sqy += weight * dqy
-        sqz += weight * dqz
-        sp_ += weight * dp
-        sq_ += weight * dq
-        sr_ += weight * dr
-        so1 += weight * do1
-        so2 += weight * do2
-        so3 += weight * do3
-        so4 += weight * do4
-        a = advance
-        vn = vn0 + a * dvn
-        ve = ve0 + a * dve
-        vd = vd0 + a * dvd
-        qw = qw0 + a * dqw
-        qx = qx0 + a * dqx
-        qy = qy0 + a * dqy
-        qz = qz0 + a * dqz
-        p = p0 + a * dp
-        q = q0 + a * dq
-        r = r0 + a * dr
-        o1 = o10 + a * do1
-        o2 = o20 + a * do2
-        o3 = o30 + a * do3
-        o4 = o40 + a * do4
+    # Stage 1.
+    pn1, pe1, pd1 = vn, ve, vd
+    t1 = kt * o1 * o1
+    t2 = kt * o2 * o2
+    t3 = kt * o3 * o3
+    t4 = kt * o4 * o4
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    an = vn - wn
+    ae = ve - we
+    ad = vd - wd
+    kd = krd * (o1 + o2 + o3 + o4)
+    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
+    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
+    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
+    dvn1 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
+    dve1 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+    dvd1 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+    dp1 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
+    dq1 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
+    dr1 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    dqw1 = -0.5 * (qx * p + qy * q + qz * r)
+    dqx1 = 0.5 * (qw * p + qy * r - qz * q)
+    dqy1 = 0.5 * (qw * q - qx * r + qz * p)
+    dqz1 = 0.5 * (qw * r + qx * q - qy * p)
+    do11 = (u1 - o1) * it
+    do21 = (u2 - o2) * it
+    do31 = (u3 - o3) * it
+    do41 = (u4 - o4) * it
+    vn = vn0 + h2 * dvn1
+    ve = ve0 + h2 * dve1
+    vd = vd0 + h2 * dvd1
+    qw = qw0 + h2 * dqw1
+    qx = qx0 + h2 * dqx1
+    qy = qy0 + h2 * dqy1
+    qz = qz0 + h2 * dqz1
+    p = p0 + h2 * dp1
+    q = q0 + h2 * dq1
+    r = r0 + h2 * dr1
+    o1 = o10 + h2 * do11
+    o2 = o20 + h2 * do21
+    o3 = o30 + h2 * do31
+    o4 = o40 + h2 * do41
+    # Stage 2.
+    pn2, pe2, pd2 = vn, ve, vd
+    t1 = kt * o1 * o1
+    t2 = kt * o2 * o2
+    t3 = kt * o3 * o3
+    t4 = kt * o4 * o4
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    an = vn - wn
+    ae = ve - we
+    ad = vd - wd
+    kd = krd * (o1 + o2 + o3 + o4)
+    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
+    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
+    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
+    dvn2 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
+    dve2 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+    dvd2 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+    dp2 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
+    dq2 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
+    dr2 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    dqw2 = -0.5 * (qx * p + qy * q + qz * r)
+    dqx2 = 0.5 * (qw * p + qy * r - qz * q)
+    dqy2 = 0.5 * (qw * q - qx * r + qz * p)
+    dqz2 = 0.5 * (qw * r + qx * q - qy * p)
+    do12 = (u1 - o1) * it
+    do22 = (u2 - o2) * it
+    do32 = (u3 - o3) * it
+    do42 = (u4 - o4) * it
+    vn = vn0 + h2 * dvn2
+    ve = ve0 + h2 * dve2
+    vd = vd0 + h2 * dvd2
+    qw = qw0 + h2 * dqw2
+    qx = qx0 + h2 * dqx2
+    qy = qy0 + h2 * dqy2
+    qz = qz0 + h2 * dqz2
+    p = p0 + h2 * dp2
+    q = q0 + h2 * dq2
+    r = r0 + h2 * dr2
+    o1 = o10 + h2 * do12
+    o2 = o20 + h2 * do22
+    o3 = o30 + h2 * do32
+    o4 = o40 + h2 * do42
+    # Stage 3.
+    pn3, pe3, pd3 = vn, ve, vd
+    t1 = kt * o1 * o1
+    t2 = kt * o2 * o2
+    t3 = kt * o3 * o3
+    t4 = kt * o4 * o4
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    an = vn - wn
+    ae = ve - we
+    ad = vd - wd
+    kd = krd * (o1 + o2 + o3 + o4)
+    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
+    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
+    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
+    dvn3 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
+    dve3 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+    dvd3 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+    dp3 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
+    dq3 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
+    dr3 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    dqw3 = -0.5 * (qx * p + qy * q + qz * r)
+    dqx3 = 0.5 * (qw * p + qy * r - qz * q)
+    dqy3 = 0.5 * (qw * q - qx * r + qz * p)
+    dqz3 = 0.5 * (qw * r + qx * q - qy * p)
+    do13 = (u1 - o1) * it
+    do23 = (u2 - o2) * it
+    do33 = (u3 - o3) * it
+    do43 = (u4 - o4) * it
+    vn = vn0 + h * dvn3
+    ve = ve0 + h * dve3
+    vd = vd0 + h * dvd3
+    qw = qw0 + h * dqw3
+    qx = qx0 + h * dqx3
+    qy = qy0 + h * dqy3
+    qz = qz0 + h * dqz3
+    p = p0 + h * dp3
+    q = q0 + h * dq3
+    r = r0 + h * dr3
+    o1 = o10 + h * do13
+    o2 = o20 + h * do23
+    o3 = o30 + h * do33
+    o4 = o40 + h * do43
+    # Stage 4.
+    pn4, pe4, pd4 = vn, ve, vd
+    t1 = kt * o1 * o1
+    t2 = kt * o2 * o2
+    t3 = kt * o3 * o3
+    t4 = kt * o4 * o4
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    an = vn - wn
+    ae = ve - we
+    ad = vd - wd
+    kd = krd * (o1 + o2 + o3 + o4)
+    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
+    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
+    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
+    dvn4 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
+    dve4 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+    dvd4 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+    dp4 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
+    dq4 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
+    dr4 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    dqw4 = -0.5 * (qx * p + qy * q + qz * r)
+    dqx4 = 0.5 * (qw * p + qy * r - qz * q)
+    dqy4 = 0.5 * (qw * q - qx * r + qz * p)
+    dqz4 = 0.5 * (qw * r + qx * q - qy * p)
+    do14 = (u1 - o1) * it
+    do24 = (u2 - o2) * it
+    do34 = (u3 - o3) * it
+    do44 = (u4 - o4) * it
+
     h6 = h / 6.0
-    qw = qw0 + h6 * sqw
-    qx = qx0 + h6 * sqx
-    qy = qy0 + h6 * sqy
-    qz = qz0 + h6 * sqz
+    qw = qw0 + h6 * (dqw1 + 2.0 * (dqw2 + dqw3) + dqw4)
+    qx = qx0 + h6 * (dqx1 + 2.0 * (dqx2 + dqx3) + dqx4)
+    qy = qy0 + h6 * (dqy1 + 2.0 * (dqy2 + dqy3) + dqy4)
+    qz = qz0 + h6 * (dqz1 + 2.0 * (dqz2 + dqz3) + dqz4)
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-    pd = pd0 + h6 * spd
+    pn = pn0 + h6 * (pn1 + 2.0 * (pn2 + pn3) + pn4)
+    pe = pe0 + h6 * (pe1 + 2.0 * (pe2 + pe3) + pe4)
+    pd = pd0 + h6 * (pd1 + 2.0 * (pd2 + pd3) + pd4)
+    o1 = o10 + h6 * (do11 + 2.0 * (do12 + do13) + do14)
+    o2 = o20 + h6 * (do21 + 2.0 * (do22 + do23) + do24)
+    o3 = o30 + h6 * (do31 + 2.0 * (do32 + do33) + do34)
+    o4 = o40 + h6 * (do41 + 2.0 * (do42 + do43) + do44)
     if pd > 0.0:
         # Below the ground: put the vehicle back on it, at rest and level, keeping heading.
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         return (
-            pn0 + h6 * spn,
-            pe0 + h6 * spe,
+            pn,
+            pe,
             0.0,
             0.0,
             0.0,
@@ -402,29 +530,29 @@ def step_flat(
             0.0,
             0.0,
             0.0,
-            o10 + h6 * so1,
-            o20 + h6 * so2,
-            o30 + h6 * so3,
-            o40 + h6 * so4,
+            o1,
+            o2,
+            o3,
+            o4,
         )
     return (
-        pn0 + h6 * spn,
-        pe0 + h6 * spe,
+        pn,
+        pe,
         pd,
-        vn0 + h6 * svn,
-        ve0 + h6 * sve,
-        vd0 + h6 * svd,
+        vn0 + h6 * (dvn1 + 2.0 * (dvn2 + dvn3) + dvn4),
+        ve0 + h6 * (dve1 + 2.0 * (dve2 + dve3) + dve4),
+        vd0 + h6 * (dvd1 + 2.0 * (dvd2 + dvd3) + dvd4),
         qw,
         qx,
         qy,
         qz,
-        p0 + h6 * sp_,
-        q0 + h6 * sq_,
-        r0 + h6 * sr_,
-        o10 + h6 * so1,
-        o20 + h6 * so2,
-        o30 + h6 * so3,
-        o40 + h6 * so4,
+        p0 + h6 * (dp1 + 2.0 * (dp2 + dp3) + dp4),
+        q0 + h6 * (dq1 + 2.0 * (dq2 + dq3) + dq4),
+        r0 + h6 * (dr1 + 2.0 * (dr2 + dr3) + dr4),
+        o1,
+        o2,
+        o3,
+        o4,
     )
 
 

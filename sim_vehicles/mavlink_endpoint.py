@@ -41,6 +41,7 @@ import heapq
 import inspect
 import logging
 import math
+import operator
 import socket
 import struct
 from collections.abc import Callable
@@ -344,7 +345,6 @@ class _Link:
         self._dests = None
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _SIG_PREFIX = struct.Struct("<BQ")
 _crc16 = getattr(mavlink, "mcrf4xx", None)
@@ -359,19 +359,24 @@ def _x25(data: bytes) -> int:
 @dataclass(frozen=True)
 class _WireSpec:
     msg_id: int
-    crc_extra: int
+    crc_extra: bytes
+    """The CRC_EXTRA byte."""
+    header_tail: bytes
+    """Header bytes after the sequence number: system, component, message id."""
     packer: struct.Struct
     fields: tuple[tuple[str, int], ...]
     """(name, array length) in wire order."""
     arg_index: tuple[int, ...]
     """For each wire field, its position among the constructor arguments."""
-    direct: bool
-    """Wire order = constructor order and no arrays: the arguments pack as they are."""
+    reorder: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None
+    """Constructor arguments → wire order, when no field is an array (None: identity)."""
+    has_arrays: bool
+    """Some field is an array (flattened one by one)."""
     defaults: tuple[Any, ...]
     """Constructor defaults (extension fields), aligned with the declared fields."""
 
 
-_WIRE: dict[type, _WireSpec | None] = {}
+_WIRE: dict[tuple[type, int, int], _WireSpec | None] = {}
 
 
 class _Out(NamedTuple):
@@ -384,27 +389,35 @@ class _Out(NamedTuple):
         return str(self.cls.msgname)
 
 
-def _wire_spec(cls: type) -> _WireSpec | None:
+def _wire_spec(cls: type, mav: Any) -> _WireSpec | None:
     """How to serialise a pymavlink message class without its per-message overhead.
 
     ``None`` for classes with character arrays (those go through pymavlink's own pack).
     """
-    if cls in _WIRE:
-        return _WIRE[cls]
+    key = (cls, mav.srcSystem, mav.srcComponent)
+    if key in _WIRE:
+        return _WIRE[key]
     spec: _WireSpec | None = None
     fmt = cls.unpacker.format
     if "s" not in fmt and "c" not in fmt:
         declared = list(cls.fieldnames)
+        index = tuple(declared.index(n) for n in cls.ordered_fieldnames)
+        has_arrays = any(n != 1 for n in cls.lengths)
+        identity = index == tuple(range(len(declared)))
         spec = _WireSpec(
             msg_id=cls.id,
-            crc_extra=cls.crc_extra,
+            crc_extra=bytes((cls.crc_extra,)),
+            header_tail=struct.pack(
+                "<BBHB", mav.srcSystem, mav.srcComponent, cls.id & 0xFFFF, cls.id >> 16
+            ),
             packer=cls.unpacker,
             fields=tuple(zip(cls.ordered_fieldnames, cls.lengths, strict=True)),
-            arg_index=tuple(declared.index(n) for n in cls.ordered_fieldnames),
-            direct=list(cls.ordered_fieldnames) == declared and all(n == 1 for n in cls.lengths),
+            arg_index=index,
+            reorder=None if identity or has_arrays else operator.itemgetter(*index),
+            has_arrays=has_arrays,
             defaults=tuple(inspect.signature(cls.__init__).parameters[n].default for n in declared),
         )
-    _WIRE[cls] = spec
+    _WIRE[key] = spec
     return spec
 
 
@@ -415,30 +428,30 @@ def _frame(link: _Link, msg: Any) -> bytes:
     objects; messages with character arrays are delegated to pymavlink.
     """
     mav = link.mav
-    out = msg if isinstance(msg, _Out) else None
-    spec = _wire_spec(out.cls if out is not None else type(msg))
+    out = msg if type(msg) is _Out else None
+    spec = _wire_spec(out.cls if out is not None else type(msg), mav)
     if spec is None:
         if out is not None:
             msg = out.cls(*out.args)
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
         return buf
-    values: list[Any] | tuple[Any, ...] = []
-    if out is not None and spec.direct:
-        values = out.args
-        if len(values) < len(spec.defaults):
-            values = values + spec.defaults[len(values) :]
-    elif out is not None:
-        values = []
+    values: Any
+    if out is not None:
         args = out.args
         if len(args) < len(spec.defaults):
             args = args + spec.defaults[len(args) :]
-        for (_, n), k in zip(spec.fields, spec.arg_index, strict=True):
-            if n == 1:
-                values.append(args[k])
-            else:
-                values.extend(args[k][:n])
+        if not spec.has_arrays:
+            values = args if spec.reorder is None else spec.reorder(args)
+        else:
+            values = []
+            for (_, n), k in zip(spec.fields, spec.arg_index, strict=True):
+                if n == 1:
+                    values.append(args[k])
+                else:
+                    values.extend(args[k][:n])
     else:
+        values = []
         for name, n in spec.fields:
             v = getattr(msg, name)
             if n == 1:
@@ -448,20 +461,14 @@ def _frame(link: _Link, msg: Any) -> bytes:
     payload = spec.packer.pack(*values).rstrip(b"\x00") or b"\x00"
     signing = mav.signing
     signed = signing.sign_outgoing
-    header = _HEADER.pack(
-        253,
-        len(payload),
-        mavlink.MAVLINK_IFLAG_SIGNED if signed else 0,
-        0,
-        mav.seq,
-        mav.srcSystem,
-        mav.srcComponent,
-        spec.msg_id & 0xFFFF,
-        spec.msg_id >> 16,
+    seq = mav.seq
+    mav.seq = (seq + 1) % 256
+    body = (
+        bytes((253, len(payload), mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, seq))
+        + spec.header_tail
+        + payload
     )
-    mav.seq = (mav.seq + 1) % 256
-    body = header + payload
-    buf = body + _CRC.pack(_x25(body[1:] + bytes((spec.crc_extra,))))
+    buf = body + _CRC.pack(_x25(body[1:] + spec.crc_extra))
     if signed:
         buf += _SIG_PREFIX.pack(signing.link_id, signing.timestamp)[:7]
         buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
@@ -658,16 +665,20 @@ class MavlinkEndpoint:
             for link in self.links:
                 s = link.mav.signing
                 s.timestamp = max(s.timestamp, ts)
-        if self.vehicle.time_s >= self._next_expiry:
-            self._next_expiry = self.vehicle.time_s + 1.0
+        t = self.vehicle.time_s
+        if t >= self._next_expiry:
+            self._next_expiry = t + 1.0
             unix_now = self._clock()
             for link in self.links:
                 self._expire_peers(link, unix_now)
-        self._send_param_queue()
-        self._send_events()
+        if self._param_queue:
+            self._send_param_queue()
+        if self.vehicle.autopilot.events:
+            self._send_events()
         self._send_streams()
         for link in self.links:
-            self._flush(link)
+            if link.out:
+                self._flush(link)
 
     def service(self) -> None:
         """:meth:`poll` both sockets, then :meth:`send_due`."""

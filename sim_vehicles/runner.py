@@ -91,7 +91,7 @@ class LoopStats:
     steps: int
     """Physics steps taken (each steps every vehicle)."""
     missed_deadlines: int
-    """Steps that started more than one period after their scheduled time."""
+    """Ticks that started more than one tick period after their scheduled time."""
     resyncs: int
     """Times the schedule was re-anchored after falling far behind."""
     wall_s: float
@@ -106,6 +106,12 @@ class LoopStats:
     """99th percentile of that, s."""
     step_time_max_s: float
     """Maximum of that, s."""
+    steps_per_tick: int
+    """Physics steps per loop iteration (tick)."""
+    missed_deadline_fraction: float
+    """missed_deadlines / ticks."""
+    tick_time_p99_s: float
+    """99th percentile of the wall time of one tick (its steps and the output), s."""
     busy_fraction: float
     """Fraction of wall time spent stepping (the rest waits on sockets)."""
 
@@ -132,6 +138,9 @@ class VehicleHost:
     batched
         Integrate all vehicles with :class:`BatchedDynamics` (default: when there are
         several vehicles sharing one model).
+    steps_per_tick
+        Physics steps run back to back per loop iteration (the I/O rate is the physics
+        rate divided by this; 4 at 400 Hz gives 100 Hz, PX4's fastest stream).
     max_lag_s
         Lateness (wall s) beyond which the schedule is re-anchored.
     """
@@ -145,6 +154,7 @@ class VehicleHost:
         wait: Wait = select_wait,
         speedup: float = 1.0,
         batched: bool | None = None,
+        steps_per_tick: int = 1,
         max_lag_s: float = 0.5,
     ) -> None:
         if not vehicles:
@@ -172,7 +182,13 @@ class VehicleHost:
             for s in ep.sockets():
                 self._sock_owner[s] = ep
         self._socks = list(self._sock_owner)
+        if steps_per_tick < 1:
+            raise ValueError(f"steps_per_tick must be >= 1, got {steps_per_tick}")
+        self.steps_per_tick = steps_per_tick
         self.histogram = StepTimeHistogram()
+        """Wall time of one physics step of all vehicles."""
+        self.tick_histogram = StepTimeHistogram()
+        """Wall time of one tick (its physics steps and the endpoints' output)."""
         self.steps = 0
         self.missed_deadlines = 0
         self.resyncs = 0
@@ -209,41 +225,52 @@ class VehicleHost:
                 ep.poll(s)
 
     def run(self, should_stop: Callable[[], bool], *, duration_s: float | None = None) -> LoopStats:
-        """Run until ``should_stop()`` is true (or ``duration_s`` of simulation time)."""
+        """Run until ``should_stop()`` is true (or ``duration_s`` of simulation time).
+
+        Every tick runs ``steps_per_tick`` physics steps back to back, then the endpoints'
+        output; between ticks the loop waits on the sockets, handling input as it arrives.
+        Tick ``j`` is scheduled at ``t0 + j · steps_per_tick · dt / speedup`` and misses its
+        deadline when it starts more than one tick period late.
+        """
         clock = self._clock
-        period = self.dt_s / self.speedup
+        n = self.steps_per_tick
+        period = n * self.dt_s / self.speedup
         sim_start = self.vehicles[0].time_s
         t0 = clock()
-        k = 0
+        j = 0
         busy = 0.0
         load_window_start = t0
         load_busy = 0.0
-        steps_limit = None if duration_s is None else round(duration_s / self.dt_s)
+        ticks_limit = None if duration_s is None else math.ceil(round(duration_s / self.dt_s) / n)
+        hist_step, hist_tick = self.histogram, self.tick_histogram
         while not should_stop():
-            if steps_limit is not None and k >= steps_limit:
+            if ticks_limit is not None and j >= ticks_limit:
                 break
             now = clock()
-            scheduled = t0 + k * period
+            scheduled = t0 + j * period
             if now < scheduled:
                 self._poll(self._wait(self._socks, scheduled - now))
                 continue
             late = now - scheduled
             if late > self._max_lag:
                 self.resyncs += 1
-                t0 = now - k * period
+                t0 = now - j * period
             elif late > period:
                 self.missed_deadlines += 1
             start = clock()
-            self.step_all()
+            for _ in range(n):
+                s0 = clock()
+                self.step_all()
+                hist_step.add(clock() - s0)
             for ep in self.endpoints:
                 ep.send_due()
             end = clock()
             d = end - start
-            self.histogram.add(d)
+            hist_tick.add(d)
             busy += d
             load_busy += d
-            k += 1
-            self.steps += 1
+            j += 1
+            self.steps += n
             if end - load_window_start >= 1.0:
                 permille = int(1000.0 * load_busy / (end - load_window_start))
                 for ep in self.endpoints:
@@ -258,7 +285,7 @@ class VehicleHost:
         """Statistics of the runs so far."""
         wall = self._wall_s if wall_s is None else wall_s
         h = self.histogram
-        busy = h.total_s if busy_s is None else busy_s
+        busy = self.tick_histogram.total_s if busy_s is None else busy_s
         return LoopStats(
             vehicles=len(self.vehicles),
             physics_hz=1.0 / self.dt_s,
@@ -272,5 +299,10 @@ class VehicleHost:
             step_time_p50_s=h.quantile(0.5),
             step_time_p99_s=h.quantile(0.99),
             step_time_max_s=h.max_s,
+            steps_per_tick=self.steps_per_tick,
+            missed_deadline_fraction=(
+                self.missed_deadlines * self.steps_per_tick / self.steps if self.steps else 0.0
+            ),
+            tick_time_p99_s=self.tick_histogram.quantile(0.99),
             busy_fraction=busy / wall if wall > 0 else 0.0,
         )

@@ -19,8 +19,9 @@ steps; nothing here reads a clock.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from functools import cached_property
+from typing import Any
 
 from sim_vehicles.autopilot import Autopilot, Estimate, SetpointResult
 from sim_vehicles.battery import Battery, BatteryState
@@ -298,7 +299,7 @@ class SimVehicle:
             (new_state[4] - x0[4]) / dt,
             (new_state[5] - x0[5]) / dt,
         )
-        self._x = tuple(new_state)
+        self._x = new_state if type(new_state) is tuple else tuple(new_state)
         self._k += 1
         o1, o2, o3, o4 = new_state[13], new_state[14], new_state[15], new_state[16]
         thrust = self._consts.thrust_coeff * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
@@ -450,6 +451,23 @@ class SimVehicle:
         return TelemetrySnapshot(**{name: getattr(view, name) for name in _SNAPSHOT_FIELDS})
 
 
+class _lazy:
+    """Compute an attribute on first access and store it on the instance (no lock, unlike
+    :func:`functools.cached_property` on Python 3.11)."""
+
+    def __init__(self, fn: Callable[[Any], Any]) -> None:
+        self.fn = fn
+        self.name = fn.__name__
+        self.__doc__ = fn.__doc__
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        value = self.fn(obj)
+        obj.__dict__[self.name] = value
+        return value
+
+
 class TelemetryView:
     """The fields of :class:`TelemetrySnapshot`, computed on demand for one instant.
 
@@ -486,33 +504,33 @@ class TelemetryView:
         self.wind_ned_m_s: Vec3 = vehicle.wind_ned_m_s
         self.relative_alt_m: float = self.home_ned_m[2] - x[2]
 
-    @cached_property
+    @_lazy
     def euler_rad(self) -> Vec3:
         """(roll, pitch, yaw), rad."""
         return quat_to_euler(self.q_wxyz)
 
-    @cached_property
+    @_lazy
     def global_position(self) -> Geodetic:
         """Geodetic position (reprojected about the EKF origin)."""
         x = self._x
         return self._v.local_projection.reproject(x[0], x[1], x[2])
 
-    @cached_property
+    @_lazy
     def landed_state(self) -> LandedState:
         """MAV_LANDED_STATE."""
         return self._ap.landed_state
 
-    @cached_property
+    @_lazy
     def prearm_ok(self) -> bool:
         """Arming would pass the pre-arm checks."""
         return self._ap.prearm_failure(self.time_boot_s) is None
 
-    @cached_property
+    @_lazy
     def battery(self) -> BatteryState:
         """Battery reading."""
         return self._v.battery.state
 
-    @cached_property
+    @_lazy
     def imu(self) -> ImuSample:
         """IMU reading."""
         return self._v.imu()

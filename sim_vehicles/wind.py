@@ -155,6 +155,7 @@ class WindField:
         self._keep = max(2, cached_blocks)
         steady = params.steady_enu_m_s
         self._steady = (float(steady[0]), float(steady[1]), float(steady[2]))
+        self._steady_ned = (self._steady[1], self._steady[0], -self._steady[2])
         horiz = math.hypot(steady[0], steady[1])
         # Turbulence axes in ENU: u along the steady wind (north when calm), v to its left.
         if horiz > 1e-3:
@@ -238,6 +239,8 @@ class WindField:
 
     def wind_enu_m_s(self, t_s: float) -> Vec3:
         """Total wind (the air's velocity) at time ``t_s``, scenario ENU frame, m/s."""
+        if not self._turbulent and not self.params.gusts:
+            return self._steady
         se, sn, su = self._steady
         ge, gn, gu = gust_enu_m_s(self.params.gusts, t_s)
         tu, tv, tw = self.turbulence_uvw_m_s(t_s)
@@ -251,5 +254,7 @@ class WindField:
 
     def wind_ned_m_s(self, t_s: float) -> Vec3:
         """Total wind at ``t_s`` in NED, m/s."""
+        if not self._turbulent and not self.params.gusts:
+            return self._steady_ned
         e, n, u = self.wind_enu_m_s(t_s)
         return (n, e, -u)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import itertools
 import math
-import statistics
 import struct
 import threading
 import time
@@ -91,9 +89,13 @@ def test_telemetry_is_mavlink2_from_sysid_1_with_px4_identity(idle_vehicle) -> N
 
 
 def _rate_hz(c: MavClient, msg_type: str, n: int = 40) -> float:
-    """Stream rate in simulation time, from the messages' own time_boot_ms."""
+    """Mean stream rate in simulation time, from the messages' own time_boot_ms.
+
+    Messages leave at the end of a physics tick (10 ms), so single intervals are multiples of
+    it; the mean over many keeps the configured rate.
+    """
     stamps = [c.wait(msg_type, 10.0).time_boot_ms for _ in range(n)]
-    return 1000.0 / statistics.median(b - a for a, b in itertools.pairwise(stamps))
+    return 1000.0 * (n - 1) / (stamps[-1] - stamps[0])
 
 
 def test_stream_rates_are_px4s_and_set_message_interval_changes_them(idle_vehicle) -> None:
