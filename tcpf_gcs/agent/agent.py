@@ -74,6 +74,9 @@ __all__ = ["Agent", "AgentTransport", "Phase"]
 
 Phase = AgentPhase
 
+_MAX_PREDICTION_S = 0.1
+"""Longest forward prediction of a telemetry position (older samples: the link is stale)."""
+
 _FLYING = (Phase.PREPARING, Phase.READY, Phase.RUNNING, Phase.ARRIVED)
 _HANDOVER = {
     CommandCode.HOLD: VehicleCommand.HOLD,
@@ -200,6 +203,7 @@ class Agent:
         self._alpha = 0.0
         self._e_pf = (math.nan, math.nan, math.nan)
         self._p_enu = (math.nan, math.nan, math.nan)
+        self._p_ned = (math.nan, math.nan, math.nan)
         self._v_enu = (math.nan, math.nan, math.nan)
         self._pd_enu = (math.nan, math.nan, math.nan)
         self._events: list[tuple[EventLevel, str]] = []
@@ -258,7 +262,7 @@ class Agent:
         if self.frames is None and st is not None and st.ekf_origin is not None:
             self.frames = FrameMap(self.scenario.mission.origin.geodetic, st.ekf_origin)
         mission_t = self.mission_time()
-        self._update_vehicle(st, link_ok)
+        self._update_vehicle(st, link_ok, now)
         self._drain_inbox(now, mission_t)
         self._process_commands(st, mission_t)
         self._watch_mode(st, now, link_ok)
@@ -277,12 +281,17 @@ class Agent:
             self.log.write(self._row(now, mission_t, st, link_ok))
         self._tick += 1
 
-    def _update_vehicle(self, st: VehicleState | None, link_ok: bool) -> None:
+    def _update_vehicle(self, st: VehicleState | None, link_ok: bool, now: float) -> None:
+        """Vehicle position and velocity in the scenario frame, predicted to now."""
         if st is None or self.frames is None or not link_ok:
-            self._p_enu = self._v_enu = (math.nan, math.nan, math.nan)
+            self._p_enu = self._v_enu = self._p_ned = (math.nan, math.nan, math.nan)
             return
-        self._p_enu = self.frames.point_to_enu(st.position_ned_m)
-        self._v_enu = self.frames.vector_to_enu(st.velocity_ned_m_s)
+        age = now - st.position_time_s
+        age = min(max(age, 0.0), _MAX_PREDICTION_S) if age == age else 0.0
+        p, v = st.position_ned_m, st.velocity_ned_m_s
+        self._p_ned = (p[0] + v[0] * age, p[1] + v[1] * age, p[2] + v[2] * age)
+        self._p_enu = self.frames.point_to_enu(self._p_ned)
+        self._v_enu = self.frames.vector_to_enu(v)
 
     def _drain_inbox(self, now: float, mission_t: float) -> None:
         inbox = self._inbox
@@ -371,7 +380,7 @@ class Agent:
                 hover = self.link.hover_thrust()
                 sp = rates_setpoint(
                     ref,
-                    st.position_ned_m,
+                    self._p_ned,
                     st.velocity_ned_m_s,
                     st.q_wxyz,
                     self.config.gains,

@@ -51,6 +51,7 @@ class DirectLink(VehicleLink):
         view = v.telemetry_view()
         self._state = VehicleState(
             received_s=now_s,
+            position_time_s=now_s,
             position_ned_m=view.position_ned_m,
             velocity_ned_m_s=view.velocity_ned_m_s,
             q_wxyz=view.q_wxyz,

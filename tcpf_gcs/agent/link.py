@@ -62,7 +62,10 @@ class VehicleState:
     """What the agent knows of its vehicle, from the autopilot's telemetry."""
 
     received_s: float
-    """Link-clock time at which this state was current, s."""
+    """Link-clock time of the newest telemetry frame behind this state, s."""
+    position_time_s: float
+    """Link-clock time at which the position and velocity were measured, s (agents predict
+    the position forward from it: at 10 m/s a 20 ms old sample is 0.2 m behind)."""
     position_ned_m: Vec3
     """LOCAL_NED position (the vehicle's own EKF origin), m."""
     velocity_ned_m_s: Vec3

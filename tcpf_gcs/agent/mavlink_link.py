@@ -775,6 +775,8 @@ class MavlinkLink(VehicleLink):
         self._base_mode = 0
         self._custom_mode = 0
         self._position: Vec3 | None = None
+        self._position_time_s = _NAN
+        self._boot_offset_s = math.inf  # min over samples of (receive time − time_boot)
         self._velocity: Vec3 = (0.0, 0.0, 0.0)
         self._q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self._have_quaternion = False
@@ -1301,6 +1303,11 @@ class MavlinkLink(VehicleLink):
         self._check_boot_time(msg.time_boot_ms, now_s)
         self._position = (float(msg.x), float(msg.y), float(msg.z))
         self._velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
+        # When the vehicle measured it, on the link clock: its time_boot plus the smallest
+        # (receive − time_boot) seen, i.e. the vehicle clock offset with the least delay.
+        boot_s = msg.time_boot_ms / 1000.0
+        self._boot_offset_s = min(self._boot_offset_s, now_s - boot_s)
+        self._position_time_s = boot_s + self._boot_offset_s
 
     def _set_quaternion(self, msg: Any, q: tuple[float, float, float, float]) -> bool:
         norm = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else _NAN
@@ -1402,6 +1409,7 @@ class MavlinkLink(VehicleLink):
         flavour = self.flavour
         self._state = VehicleState(
             received_s=self._last_rx_s,
+            position_time_s=self._position_time_s,
             position_ned_m=self._position,
             velocity_ned_m_s=self._velocity,
             q_wxyz=self._q,
@@ -1428,6 +1436,8 @@ class MavlinkLink(VehicleLink):
             self._wanted_msgs[mid] = now_s
         if reboot or self._hover is None:
             self._param_wanted = now_s
+        if reboot:
+            self._boot_offset_s = math.inf
 
     def _service_wants(self, now_s: float) -> None:
         if not self.identified:
