@@ -660,6 +660,7 @@ class Agent:
                     "dropped_by_loss": s.dropped_by_loss,
                     "stale": s.stale,
                     "used": s.used,
+                    **s.quantiles_ms(),
                 }
                 for j, s in sorted(self.emulator.stats.items())
             },

@@ -15,12 +15,17 @@ with the sample's own γ̇_j (``extrapolate``; it removes most of the effect of 
 
 from __future__ import annotations
 
+import collections
 import heapq
+import math
 import random
 from dataclasses import dataclass, field
 
 from tcpf_gcs.coordination import Gains, PaceProfile, coordination_accel
 from tcpf_gcs.topology import Schedule
+
+LATENCY_WINDOW = 20_000
+"""Latency samples kept per link (the most recent)."""
 
 __all__ = [
     "Coordinator",
@@ -67,7 +72,31 @@ class LinkStats:
     """Integration steps at which the edge was active but j's latest sample was older than the
     stale timeout (so j's γ was not used)."""
     used: int = 0
-    """Control steps at which j's γ entered the law."""
+    """Integration steps at which j's γ entered the law."""
+    latency_s: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=LATENCY_WINDOW)
+    )
+    """Transport latency of the latest samples: arrival − send, by mission time, s."""
+    age_at_use_s: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=LATENCY_WINDOW)
+    )
+    """Age (use time − send time) of j's γ each time it entered the law, s."""
+
+    def quantiles_ms(self) -> dict[str, float]:
+        """p50/p99 of the transport latency and of the age at use, ms."""
+
+        def q(values: collections.deque[float], p: float) -> float:
+            if not values:
+                return math.nan
+            v = sorted(values)
+            return 1e3 * v[min(len(v) - 1, int(p * len(v)))]
+
+        return {
+            "latency_p50_ms": q(self.latency_s, 0.5),
+            "latency_p99_ms": q(self.latency_s, 0.99),
+            "age_at_use_p50_ms": q(self.age_at_use_s, 0.5),
+            "age_at_use_p99_ms": q(self.age_at_use_s, 0.99),
+        }
 
 
 class LinkEmulator:
@@ -127,9 +156,10 @@ class LinkEmulator:
     ) -> None:
         """A sample from ``sender`` arrived at mission time ``arrived_mission_s``."""
         stats = self.stats.get(sender)
-        if stats is None:  # not a vehicle of this schedule (or ourselves)
+        if stats is None:  # never an in-neighbour of this vehicle: not a link of ours
             return
         stats.received += 1
+        stats.latency_s.append(arrived_mission_s - sent_mission_s)
         cfg = self.settings_for(sender)
         delay = cfg.delay_s
         if cfg.jitter_s > 0.0:
@@ -137,6 +167,9 @@ class LinkEmulator:
         sample = NeighbourSample(
             sender, gamma, gamma_dot, sent_mission_s, arrived_mission_s + delay
         )
+        if delay == 0.0:
+            self._ready.append(sample)
+            return
         self._order += 1
         heapq.heappush(self._pending, (sample.delivered_mission_s, self._order, sample))
 
@@ -207,6 +240,7 @@ class Coordinator:
                 continue
             if stats is not None:
                 stats[j].used += 1
+                stats[j].age_at_use_s.append(t_mid - s.sent_mission_s)
             self.used_at[j] = t_mid
             rate = s.gamma_dot if self.extrapolate else 0.0
             out.append((s.gamma, rate, s.sent_mission_s))
