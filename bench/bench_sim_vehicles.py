@@ -173,8 +173,8 @@ def bench_one_vehicle(window_s: float) -> dict[str, object]:
     }
 
 
-def bench_cohosted(n: int, stepper: str, window_s: float) -> dict[str, object]:
-    fleet = _Fleet(find_free_plan(n, start=24000), n, ["--stepper", stepper])
+def bench_cohosted(n: int, stepper: str, gcs: str, window_s: float) -> dict[str, object]:
+    fleet = _Fleet(find_free_plan(n, start=24000), n, ["--stepper", stepper, "--gcs-rates", gcs])
     try:
         fleet.take_off_all()
         fleet.idle(10.0)
@@ -185,6 +185,7 @@ def bench_cohosted(n: int, stepper: str, window_s: float) -> dict[str, object]:
         loop = fleet.close()
     return {
         "stepper": stepper,
+        "gcs_rates": gcs,
         "vehicles": n,
         "cpu_fraction_of_core": (c1 - c0) / (t1 - t0),
         "loop": loop,
@@ -248,16 +249,18 @@ def bench_costs() -> dict[str, object]:
     ep = MavlinkEndpoint(v, plan.vehicle(0), unix_clock=time.time)
     try:
         m0 = ep.counters.messages_out
-        t0 = time.process_time()
+        spent = 0.0
         steps = 8000
+        clock = time.perf_counter
         for _ in range(steps):
             v.step()
+            t0 = clock()
             ep.send_due()
-        cpu = time.process_time() - t0
+            spent += clock() - t0
         msgs = ep.counters.messages_out - m0
     finally:
         ep.close()
-    per_msg = (cpu / steps * 1e6 - vehicle_step) * steps / msgs
+    per_msg = spent / msgs * 1e6
     return {
         "rk4_scalar_us": scalar,
         "rk4_batched_us_per_vehicle": batched,
@@ -287,7 +290,10 @@ def main() -> None:
     res["costs"] = bench_costs()
     res["hover"] = bench_hover(60.0)
     res["one_vehicle"] = bench_one_vehicle(args.window)
-    res["cohosted"] = [bench_cohosted(args.count, s, args.window) for s in ("batched", "scalar")]
+    res["cohosted"] = [
+        bench_cohosted(args.count, stepper, gcs, args.window)
+        for stepper, gcs in (("scalar", "normal"), ("batched", "normal"), ("scalar", "sitl"))
+    ]
     res["machine"]["load_avg_1m_at_end"] = os.getloadavg()[0]  # type: ignore[index]
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(res, indent=2), encoding="utf-8")
@@ -297,7 +303,7 @@ def main() -> None:
     calm = res["hover"]["no_wind"]
     windy = res["hover"]["wind_5ms_turb_1ms"]
     print(f"sim_vehicles benchmark ({res['date']}, {os.cpu_count()} CPUs)")
-    print(f"{'quantity':58s} {'value':>14s}")
+    print(f"{'quantity':66s} {'value':>16s}")
     rows = [
         ("RK4 step, scalar floats (baseline)", f"{k['rk4_scalar_us']:.1f} µs"),
         *[
@@ -333,26 +339,27 @@ def main() -> None:
     ]
     for c in res["cohosted"]:
         lp = c["loop"]
+        tag = f"{c['vehicles']} co-hosted ({c['stepper']}, GCS {c['gcs_rates']})"
         rows += [
             (
-                f"{c['vehicles']} co-hosted ({c['stepper']}): real-time factor",
+                f"{tag}: real-time factor",
                 f"{lp['real_time_factor']:.4f}",
             ),
             (
-                f"{c['vehicles']} co-hosted ({c['stepper']}): missed deadlines / ticks",
+                f"{tag}: missed deadlines / ticks",
                 f"{lp['missed_deadlines']} / {lp['steps'] // lp['steps_per_tick']}",
             ),
             (
-                f"{c['vehicles']} co-hosted ({c['stepper']}): step p50 / p99 (all vehicles)",
+                f"{tag}: step p50 / p99 (all vehicles)",
                 f"{lp['step_time_p50_s'] * 1e3:.2f} / {lp['step_time_p99_s'] * 1e3:.2f} ms",
             ),
             (
-                f"{c['vehicles']} co-hosted ({c['stepper']}): CPU of a core",
+                f"{tag}: CPU of a core",
                 f"{100 * c['cpu_fraction_of_core']:.1f} %",
             ),
         ]
     for name, value in rows:
-        print(f"{name:58s} {value:>14s}")
+        print(f"{name:66s} {value:>16s}")
     print(f"wrote {OUT}")
 
 

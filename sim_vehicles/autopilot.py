@@ -11,10 +11,10 @@
 * a **land detector** (low thrust and small velocity for ``LNDMC_TRIG_TIME``) and PX4's
   takeoff state machine (spool-up, ready, thrust ramp, flight);
 * the **controllers** of :mod:`sim_vehicles.controllers`: position/velocity at
-  ``position_loop_hz`` (PX4 runs them on each EKF output, ~100 Hz), attitude at
-  ``attitude_loop_hz`` (200 Hz), rates and the quad-X mixer at every call (the physics
-  rate); rotor thrust fractions become rotor speed commands (thrust ∝ speed², i.e. PX4
-  with ``THR_MDL_FAC = 1``).
+  ``position_loop_hz`` (PX4 runs them on each EKF output, ~100 Hz), attitude, rates and
+  the quad-X mixer at ``attitude_loop_hz`` / ``rate_loop_hz`` (200 Hz; PX4 SITL's gyro
+  runs at 250 Hz), the rotor commands being held in between; rotor thrust fractions become
+  rotor speed commands (thrust ∝ speed², i.e. PX4 with ``THR_MDL_FAC = 1``).
 
 No wall clock is read: every method takes the time ``now_s`` (simulation seconds since
 boot). Commands return :class:`~sim_vehicles.px4.MavResult`, the value a COMMAND_ACK carries.
@@ -205,8 +205,11 @@ class Autopilot:
     position_loop_hz
         Rate of the position/velocity controller, the land detector and the mode logic.
     attitude_loop_hz
-        Rate of the attitude controller (PX4 runs it on each attitude estimate, ~250 Hz);
-        the rate controller and mixer run at every :meth:`update`.
+        Rate of the attitude controller (PX4 runs it on each attitude estimate).
+    rate_loop_hz
+        Rate of the rate controller and mixer (PX4 runs them on each gyro sample: 250 Hz in
+        Gazebo SITL, ``IMU_GYRO_RATEMAX`` = 400 Hz on hardware); between runs the rotor
+        commands are held. :meth:`update` may be called faster (at the physics rate).
     """
 
     def __init__(
@@ -216,15 +219,20 @@ class Autopilot:
         *,
         position_loop_hz: float = 100.0,
         attitude_loop_hz: float = 200.0,
+        rate_loop_hz: float = 200.0,
     ) -> None:
-        if not position_loop_hz > 0.0:
-            raise ValueError(f"position_loop_hz must be > 0, got {position_loop_hz}")
-        if not attitude_loop_hz > 0.0:
-            raise ValueError(f"attitude_loop_hz must be > 0, got {attitude_loop_hz}")
+        for name, hz in (
+            ("position", position_loop_hz),
+            ("attitude", attitude_loop_hz),
+            ("rate", rate_loop_hz),
+        ):
+            if not hz > 0.0:
+                raise ValueError(f"{name}_loop_hz must be > 0, got {hz}")
         self.params = params
         self._model = model
         self._outer_dt = 1.0 / position_loop_hz
         self._att_dt = 1.0 / attitude_loop_hz
+        self._inner_dt = 1.0 / rate_loop_hz
         self._w_max = model.rotor_speed_max_rad_s
         self._w_idle = model.rotor_speed_min_rad_s
         self._version = -1
@@ -268,6 +276,7 @@ class Autopilot:
         self._land_vz = 0.0
         self._next_outer = -math.inf
         self._next_att = -math.inf
+        self._next_inner = -math.inf
         self._last_outer: float | None = None
         self._last_inner: float | None = None
         self._prev_vel: Vec3 | None = None
@@ -537,8 +546,15 @@ class Autopilot:
 
     # ------------------------------------------------------------------ the loop
 
+    def due(self, now_s: float) -> bool:
+        """Whether :meth:`update` at ``now_s`` would run a controller (else it holds)."""
+        return now_s >= self._next_inner - 1e-9
+
     def update(self, now_s: float, est: Estimate) -> tuple[float, float, float, float]:
-        """Run the controllers at time ``now_s``; returns rotor speed commands, rad/s."""
+        """Run the controllers due at time ``now_s``; returns rotor speed commands, rad/s."""
+        if now_s < self._next_inner - 1e-9:
+            return self.rotor_commands_rad_s  # held between rate-loop samples
+        self._next_inner = max(self._next_inner + self._inner_dt, now_s)
         if self.params.version != self._version:
             self._refresh()
         dt_in = 0.0 if self._last_inner is None else now_s - self._last_inner

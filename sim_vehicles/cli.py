@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sim_vehicles.mavlink_endpoint import (
+    GCS_LINK_NORMAL_RATES_HZ,
     MavlinkEndpoint,
     SigningConfig,
     load_signing_key,
@@ -85,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="initial autopilot parameter (repeatable), e.g. COM_OBL_RC_ACT=4",
     )
     p.add_argument(
+        "--gcs-rates",
+        choices=("sitl", "normal"),
+        default="sitl",
+        help="GCS-link stream rates: PX4 SITL's 50 Hz set (default) or PX4's 'normal' mode",
+    )
+    p.add_argument(
         "--steps-per-tick",
         type=int,
         default=4,
@@ -92,9 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--stepper",
-        choices=("auto", "scalar", "batched"),
-        default="auto",
-        help="rigid-body integration of co-hosted vehicles (default: batched when N > 1)",
+        choices=("scalar", "batched"),
+        default="scalar",
+        help="rigid-body integration of co-hosted vehicles (default: scalar, faster here)",
     )
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -164,11 +171,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                         remote_host=args.remote_host,
                         signing=signing,
                         unix_clock=time.time,
+                        gcs_rates_hz=GCS_LINK_NORMAL_RATES_HZ
+                        if args.gcs_rates == "normal"
+                        else None,
                     )
                 )
         except OSError as exc:
             return _fail(str(exc))
-        stepper = {"auto": None, "scalar": False, "batched": True}[args.stepper]
+        stepper = args.stepper == "batched"
         try:
             host = VehicleHost(
                 vehicles,

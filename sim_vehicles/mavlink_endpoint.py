@@ -63,6 +63,7 @@ if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - guards the impo
     raise ImportError("pymavlink's v20 dialect is not MAVLink 2; check the installation")
 
 __all__ = [
+    "GCS_LINK_NORMAL_RATES_HZ",
     "GCS_LINK_RATES_HZ",
     "ONBOARD_LINK_RATES_HZ",
     "EndpointCounters",
@@ -117,6 +118,25 @@ GCS_LINK_RATES_HZ: dict[str, float] = {
 }
 """Default stream rates of the GCS link (PX4 ``MAVLINK_MODE_NORMAL`` with the 50 Hz
 overrides of ``px4-rc.mavlink``)."""
+
+GCS_LINK_NORMAL_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "ATTITUDE": 15.0,
+    "ATTITUDE_QUATERNION": 10.0,
+    "LOCAL_POSITION_NED": 1.0,
+    "GLOBAL_POSITION_INT": 5.0,
+    "GPS_RAW_INT": 1.0,
+    "HOME_POSITION": 0.5,
+    "GPS_GLOBAL_ORIGIN": 1.0,
+    "BATTERY_STATUS": 0.5,
+    "ATTITUDE_TARGET": 2.0,
+    "POSITION_TARGET_LOCAL_NED": 1.5,
+    "VFR_HUD": 4.0,
+}
+"""PX4 ``MAVLINK_MODE_NORMAL`` rates without the SITL overrides (a telemetry radio's link):
+an option for hosts of many vehicles, where the 50 Hz GCS streams dominate the CPU."""
 
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -421,21 +441,12 @@ def _wire_spec(cls: type, mav: Any) -> _WireSpec | None:
     return spec
 
 
-def _frame(link: _Link, msg: Any) -> bytes:
-    """The MAVLink 2 frame of ``msg`` on ``link`` (sequence number and signature included).
-
-    Byte-for-byte what pymavlink's ``msg.pack(link.mav)`` produces, without its per-call
-    objects; messages with character arrays are delegated to pymavlink.
-    """
-    mav = link.mav
+def _payload(msg: Any, mav: Any) -> tuple[_WireSpec, bytes] | None:
+    """(wire spec, MAVLink 2 payload with trailing zeros stripped), or None to delegate."""
     out = msg if type(msg) is _Out else None
     spec = _wire_spec(out.cls if out is not None else type(msg), mav)
     if spec is None:
-        if out is not None:
-            msg = out.cls(*out.args)
-        buf = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        return buf
+        return None
     values: Any
     if out is not None:
         args = out.args
@@ -458,7 +469,12 @@ def _frame(link: _Link, msg: Any) -> bytes:
                 values.append(v)
             else:
                 values.extend(v[:n])
-    payload = spec.packer.pack(*values).rstrip(b"\x00") or b"\x00"
+    return spec, spec.packer.pack(*values).rstrip(b"\x00") or b"\x00"
+
+
+def _frame_payload(link: _Link, spec: _WireSpec, payload: bytes) -> bytes:
+    """Header, CRC and (if signing) signature around a payload, for ``link``."""
+    mav = link.mav
     signing = mav.signing
     signed = signing.sign_outgoing
     seq = mav.seq
@@ -474,6 +490,22 @@ def _frame(link: _Link, msg: Any) -> bytes:
         buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
         signing.timestamp += 1
     return buf
+
+
+def _frame(link: _Link, msg: Any) -> bytes:
+    """The MAVLink 2 frame of ``msg`` on ``link`` (sequence number and signature included).
+
+    Byte-for-byte what pymavlink's ``msg.pack(link.mav)`` produces, without its per-call
+    objects; messages with character arrays are delegated to pymavlink.
+    """
+    packed = _payload(msg, link.mav)
+    if packed is None:
+        if type(msg) is _Out:
+            msg = msg.cls(*msg.args)
+        buf = msg.pack(link.mav)
+        link.mav.seq = (link.mav.seq + 1) % 256
+        return buf
+    return _frame_payload(link, *packed)
 
 
 # --------------------------------------------------------------------------- the endpoint
@@ -498,6 +530,8 @@ class MavlinkEndpoint:
         Wall clock (Unix seconds) for SYSTEM_TIME and signing timestamps.
     peer_timeout_s
         Wall-clock silence after which a learned peer stops receiving streams.
+    gcs_rates_hz
+        Stream rates of the GCS link (default :data:`GCS_LINK_RATES_HZ`, PX4 SITL's).
     """
 
     def __init__(
@@ -510,6 +544,7 @@ class MavlinkEndpoint:
         signing: SigningConfig | None = None,
         unix_clock: Callable[[], float],
         peer_timeout_s: float = 30.0,
+        gcs_rates_hz: dict[str, float] | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.ports = ports
@@ -554,11 +589,11 @@ class MavlinkEndpoint:
                 1,
                 gcs_sock,
                 (remote_host, ports.gcs_remote),
-                GCS_LINK_RATES_HZ,
+                GCS_LINK_RATES_HZ if gcs_rates_hz is None else gcs_rates_hz,
                 self.sysid,
                 signing,
                 now,
-                (phase + 0.5) % 1.0,
+                phase,
             ),
         )
         self._handlers: dict[int, Callable[[_Link, Address, Any], None]] = {
@@ -658,8 +693,13 @@ class MavlinkEndpoint:
                     break
                 self._handle_datagram(link, data, addr, unix_now)
 
-    def send_due(self) -> None:
-        """Send what is due at the vehicle's time: streams, STATUSTEXT, queued parameters."""
+    def send_due(self, *, flush: bool = True) -> None:
+        """Send what is due at the vehicle's time: streams, STATUSTEXT, queued parameters.
+
+        Frames for a link's peers are queued; ``flush`` sends the queue now (as datagrams of
+        several frames). A host loop may call this after every physics step with
+        ``flush=False`` and :meth:`flush` once per loop iteration.
+        """
         if self._signing is not None:
             ts = _signing_timestamp(self._clock())
             for link in self.links:
@@ -676,6 +716,11 @@ class MavlinkEndpoint:
         if self.vehicle.autopilot.events:
             self._send_events()
         self._send_streams()
+        if flush:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the queued frames of both links."""
         for link in self.links:
             if link.out:
                 self._flush(link)
@@ -852,21 +897,32 @@ class MavlinkEndpoint:
         if not heap or heap[0][0] > horizon:
             return
         view: TelemetryView | None = None
-        built: dict[str, Any] = {}
+        built: dict[str, tuple[_WireSpec, bytes] | Any] = {}
         links = self.links
+        pop, push = heapq.heappop, heapq.heappush
         while heap and heap[0][0] <= horizon:
-            due, li, name = heapq.heappop(heap)
+            due, li, name = pop(heap)
             link = links[li]
             interval = link.interval_s[name]
             nxt = due + interval if t - due < interval else t + interval
             link.next_due[name] = nxt
-            heapq.heappush(heap, (nxt, li, name))
-            msg = built.get(name)
-            if msg is None:
+            push(heap, (nxt, li, name))
+            packed = built.get(name)
+            if packed is None:
                 if view is None:
                     view = self.vehicle.telemetry_view()
-                msg = built[name] = self._builders[name](view)
-            self._send(link, msg)
+                msg = self._builders[name](view)
+                # One payload for both links; only the header, CRC and signature differ.
+                packed = built[name] = _payload(msg, link.mav) or msg
+            if type(packed) is tuple:
+                buf = _frame_payload(link, *packed)
+                if link.out_len + len(buf) > _DATAGRAM_BYTES:
+                    self._flush(link)
+                link.out.append(buf)
+                link.out_len += len(buf)
+                link.out_frames += 1
+            else:
+                self._send(link, packed)
 
     def _send_events(self) -> None:
         events = self.vehicle.drain_events()

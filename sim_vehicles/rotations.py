@@ -156,7 +156,9 @@ def quat_from_two_vectors(src: Vec3, dst: Vec3) -> Quat:
     nn = n_src * n_dst
     if nn == 0.0:
         return (1.0, 0.0, 0.0, 0.0)
-    if d < -0.99999 * nn and norm(c) < 1e-6 * nn:
+    # Nearly opposite: (d + |a||b|, c) loses precision as eps/θ, the π fallback as θ;
+    # switching at θ = 1e-8 bounds both errors by ~1e-8 rad.
+    if d < 0.0 and norm(c) < 1e-8 * nn:
         # Opposite: rotate by π about the axis of src's smallest component.
         ax = abs(src[0])
         ay = abs(src[1])

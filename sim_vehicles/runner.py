@@ -8,9 +8,8 @@ it *misses its deadline* when it starts more than one period late. Far behind (a
 process), the schedule is re-anchored instead of racing to catch up; the skipped time is
 reported.
 
-With several vehicles of one model the rigid bodies are integrated together by
-:class:`~sim_vehicles.dynamics.BatchedDynamics` (``batched=True``), otherwise one by one
-with :func:`~sim_vehicles.dynamics.step_flat`.
+The rigid bodies are integrated one by one with :func:`~sim_vehicles.dynamics.step_flat`,
+or, with ``batched=True``, together by :class:`~sim_vehicles.dynamics.BatchedDynamics`.
 """
 
 from __future__ import annotations
@@ -18,6 +17,7 @@ from __future__ import annotations
 import math
 import select
 import socket
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -35,6 +35,7 @@ Wait = Callable[[Sequence[socket.socket], float], Sequence[socket.socket]]
 def select_wait(socks: Sequence[socket.socket], timeout_s: float) -> Sequence[socket.socket]:
     """Block until a socket is readable or ``timeout_s`` passes; the readable sockets."""
     if not socks:
+        time.sleep(max(timeout_s, 0.0))
         return []
     try:
         readable, _, _ = select.select(socks, [], [], max(timeout_s, 0.0))
@@ -136,8 +137,9 @@ class VehicleHost:
     speedup
         Simulation seconds per wall second.
     batched
-        Integrate all vehicles with :class:`BatchedDynamics` (default: when there are
-        several vehicles sharing one model).
+        Integrate all vehicles with :class:`BatchedDynamics` (they must share one model);
+        off by default: on this project's machines the unrolled scalar RK4 is faster up to
+        N = 20 (``bench/bench_sim_vehicles.py`` measures both).
     steps_per_tick
         Physics steps run back to back per loop iteration (the I/O rate is the physics
         rate divided by this; 4 at 400 Hz gives 100 Hz, PX4's fastest stream).
@@ -172,7 +174,7 @@ class VehicleHost:
         self.dt_s = dts.pop()
         same_model = len({v.model for v in vehicles}) == 1
         if batched is None:
-            batched = len(vehicles) > 1 and same_model
+            batched = False  # measured slower than the unrolled scalar RK4 up to N = 20
         if batched and not same_model:
             raise ValueError("batched stepping needs every vehicle to share one model")
         self._batch = BatchedDynamics(vehicles[0].model) if batched else None
@@ -227,8 +229,10 @@ class VehicleHost:
     def run(self, should_stop: Callable[[], bool], *, duration_s: float | None = None) -> LoopStats:
         """Run until ``should_stop()`` is true (or ``duration_s`` of simulation time).
 
-        Every tick runs ``steps_per_tick`` physics steps back to back, then the endpoints'
-        output; between ticks the loop waits on the sockets, handling input as it arrives.
+        Every tick runs ``steps_per_tick`` physics steps back to back (each followed by the
+        endpoints' due messages, so stream rates and time stamps keep the physics
+        resolution), then sends the queued frames; between ticks the loop waits on the
+        sockets, handling input as it arrives.
         Tick ``j`` is scheduled at ``t0 + j · steps_per_tick · dt / speedup`` and misses its
         deadline when it starts more than one tick period late.
         """
@@ -258,12 +262,15 @@ class VehicleHost:
             elif late > period:
                 self.missed_deadlines += 1
             start = clock()
+            eps = self.endpoints
             for _ in range(n):
                 s0 = clock()
                 self.step_all()
                 hist_step.add(clock() - s0)
-            for ep in self.endpoints:
-                ep.send_due()
+                for ep in eps:
+                    ep.send_due(flush=False)
+            for ep in eps:
+                ep.flush()
             end = clock()
             d = end - start
             hist_tick.add(d)

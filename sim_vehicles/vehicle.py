@@ -224,7 +224,6 @@ class SimVehicle:
         self._x: tuple[float, ...] = RigidBodyState().to_flat()
         self._accel_ned: Vec3 = (0.0, 0.0, 0.0)
         self._wind_ned: Vec3 = (0.0, 0.0, 0.0)
-        self._pending_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle_id: int, **kwargs: object) -> SimVehicle:
@@ -283,12 +282,15 @@ class SimVehicle:
         For harnesses that integrate many vehicles at once (:class:`BatchedDynamics`):
         call this, integrate, then :meth:`finish_step`. :meth:`step` does all three.
         """
-        t = self.time_s
-        self.autopilot.battery_remaining = self.battery.remaining
-        cmd = self.autopilot.update(t, self.estimate())
-        self._wind_ned = self.wind_field.wind_ned_m_s(t + self._wind_offset)
-        self._pending_cmd = cmd
-        return cmd, self._wind_ned
+        t = self._k * self.dt_s
+        ap = self.autopilot
+        if ap.due(t):
+            ap.battery_remaining = self.battery.remaining
+            cmd = ap.update(t, self.estimate())
+        else:
+            cmd = ap.rotor_commands_rad_s  # held between rate-loop samples
+        self._wind_ned = w = self.wind_field.wind_ned_m_s(t + self._wind_offset)
+        return cmd, w
 
     def finish_step(self, new_state: tuple[float, ...]) -> None:
         """Accept the integrated state of the step prepared by :meth:`prepare_step`."""

@@ -322,3 +322,31 @@ def test_any_datagram_is_survived_and_counted(in_process_endpoint, data: bytes) 
     v.step()
     ep.send_due()
     assert all(math.isfinite(x) for x in v.flat_state)
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_fast_framing_is_byte_identical_to_pymavlink(signed: bool) -> None:
+    """The endpoint frames telemetry itself (for speed); pymavlink must produce the same bytes."""
+    from sim_vehicles.mavlink_endpoint import _frame  # the private fast path under test
+
+    plan = random_plan(1)
+    v = SimVehicle(2)
+    v.reset_hovering((1.0, -2.0, -5.0))
+    v.run_for(0.3)
+    signing = SigningConfig(KEY) if signed else None
+    ep = MavlinkEndpoint(v, plan.vehicle(1), unix_clock=time.time, signing=signing)
+    try:
+        view = v.telemetry_view()
+        for name, build in ep._builders.items():
+            out = build(view)
+            for link in ep.links:
+                ref = mav2.MAVLink(None, 2, 1)
+                ref.seq = link.mav.seq
+                if signed:
+                    s = ref.signing
+                    s.secret_key, s.sign_outgoing = KEY, True
+                    s.link_id, s.timestamp = link.mav.signing.link_id, link.mav.signing.timestamp
+                want = out.cls(*out.args).pack(ref)
+                assert _frame(link, out) == want, name
+    finally:
+        ep.close()
