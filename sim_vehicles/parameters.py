@@ -20,12 +20,20 @@ from sim_vehicles.dynamics import hover_thrust_fraction
 from sim_vehicles.params import QuadrotorParams
 
 __all__ = [
+    "PARAMETER_TABLE_BEGIN",
+    "PARAMETER_TABLE_END",
     "PX4_DEFAULTS_CHANGED",
     "ParamSetResult",
     "ParamSpec",
     "ParameterStore",
     "default_param_specs",
+    "parameter_reference_markdown",
 ]
+
+PARAMETER_TABLE_BEGIN = "<!-- BEGIN generated parameter table -->"
+"""Marker before the generated table in ``docs/sim_vehicles.md``."""
+PARAMETER_TABLE_END = "<!-- END generated parameter table -->"
+"""Marker after it."""
 
 
 @dataclass(frozen=True)
@@ -265,3 +273,21 @@ class ParameterStore:
             self._values[name] = v
             self.version += 1
         return ParamSetResult.OK
+
+
+def parameter_reference_markdown() -> str:
+    """The parameter table of ``docs/sim_vehicles.md`` (checked by a test against the code)."""
+    specs = default_param_specs(QuadrotorParams(), 1)
+    lines = [
+        "| Parameter | Default | PX4 default | Range | Unit | Meaning |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in specs:
+        px4 = PX4_DEFAULTS_CHANGED.get(s.name)
+        default = "id" if s.name == "MAV_SYS_ID" else f"{s.default:g}"
+        note = " (read-only)" if s.read_only else ""
+        lines.append(
+            f"| `{s.name}` | {default} | {'' if px4 is None else f'{px4:g}'} "
+            f"| {s.minimum:g} … {s.maximum:g} | {s.unit} | {s.description}{note} |"
+        )
+    return "\n".join(lines) + "\n"

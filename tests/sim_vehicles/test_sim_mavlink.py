@@ -91,8 +91,8 @@ def test_telemetry_is_mavlink2_from_sysid_1_with_px4_identity(idle_vehicle) -> N
 def _rate_hz(c: MavClient, msg_type: str, n: int = 40) -> float:
     """Mean stream rate in simulation time, from the messages' own time_boot_ms.
 
-    Messages leave at the end of a physics tick (10 ms), so single intervals are multiples of
-    it; the mean over many keeps the configured rate.
+    Streams run on the physics grid (2.5 ms), so single intervals are multiples of a step;
+    the mean over many is the configured rate.
     """
     stamps = [c.wait(msg_type, 10.0).time_boot_ms for _ in range(n)]
     return 1000.0 * (n - 1) / (stamps[-1] - stamps[0])
