@@ -130,7 +130,7 @@ def expectations(
     if n < 2:
         note = "a single vehicle has nothing to coordinate"
     elif not a3.claimed:
-        note = "the scenario claims no (T, δ) ([network] T_s, delta_s)"
+        note = "the scenario claims no (T, δ) (network.T_s, network.delta_s)"
     elif not g.a > 0:
         note = "a = 0: the theorem needs a > 0"
     else:

@@ -170,3 +170,12 @@ def test_a_claim_too_tight_for_the_paper_schedule(tmp_path: Path) -> None:
     run = write_synthetic_run(tmp_path / "run", text, gamma, t_end_s=3.0)
     a3 = analyse(run).summary.expected.assumption3
     assert a3.holds is False and a3.T_s == 0.06 and a3.delta_star_s == 0.015
+
+
+def test_no_claimed_window(tmp_path: Path) -> None:
+    text = TEXT.replace("T_s = 0.09", "").replace("delta_s = 0.03", "")
+    run = write_synthetic_run(tmp_path / "run", text, gamma, t_end_s=3.0)
+    e = analyse(run).summary.expected
+    assert not e.assumption3.claimed and e.assumption3.holds is None
+    assert e.lambda_tc_paper_per_s is None and "claims no (T, δ)" in e.lambda_tc_note
+    assert e.exact_rate_per_s == pytest.approx(0.560, abs=1e-3)  # needs no claim
