@@ -19,9 +19,9 @@ Phases (:class:`~tcpf_gcs.wire.AgentPhase`): IDLE → (PREPARE) PREPARING, flyin
 the start point p_d(0) + the scenario's initial offset → READY, holding there → (START: mission
 time 0 is a UTC instant) RUNNING → ARRIVED when γ ≥ t_f (the end point is held and γ still
 shared). HOLD, LAND, RTL and ABORT hand the vehicle over to its autopilot (HANDED_OVER). If the
-autopilot leaves OFFBOARD while the MAVLink link is down (its offboard-loss failsafe), the agent
-asks for OFFBOARD again once the link is back; a mode change with the link up is someone else's
-decision and the agent hands over.
+autopilot leaves OFFBOARD after the MAVLink link was down or the agent's own setpoint stream
+stalled (its offboard-loss failsafe), the agent asks for OFFBOARD again once the link is back;
+any other mode change is someone else's decision (a pilot, a GCS) and the agent hands over.
 """
 
 from __future__ import annotations
@@ -73,6 +73,9 @@ from tcpf_gcs.wire import (
 __all__ = ["Agent", "AgentTransport", "Phase"]
 
 Phase = AgentPhase
+
+_SETPOINT_GAP_S = 0.5
+"""A pause of the agent's setpoint stream longer than this is a stall of ours."""
 
 _MAX_PREDICTION_S = 0.1
 """Longest forward prediction of a telemetry position (older samples: the link is stale)."""
@@ -200,6 +203,8 @@ class Agent:
         self._link_lost_at = -math.inf
         self._was_offboard = False
         self._last_setpoint: PositionTarget | AttitudeTarget | None = None
+        self._last_sp_s = math.inf
+        self._sp_gap_at = -math.inf
         self._alpha = 0.0
         self._e_pf = (math.nan, math.nan, math.nan)
         self._p_enu = (math.nan, math.nan, math.nan)
@@ -388,6 +393,9 @@ class Agent:
                 )
             else:
                 sp = position_setpoint(ref)
+        if now - self._last_sp_s > _SETPOINT_GAP_S:
+            self._sp_gap_at = now  # our stream stalled: a failsafe that follows is ours
+        self._last_sp_s = now
         self.link.send_setpoint(sp, now)
         self._last_setpoint = sp
 
@@ -423,13 +431,17 @@ class Agent:
         if st.in_offboard:
             self._was_offboard = True
             return
-        if now - self._link_lost_at <= 5.0:
-            # Failsafe during a link loss: ask for OFFBOARD again (we are streaming).
+        if now - self._link_lost_at <= 5.0 or now - self._sp_gap_at <= 5.0:
+            # Offboard-loss failsafe after a link loss or a stall of our own setpoint stream:
+            # ask for OFFBOARD again (we are streaming).
             t = self._offboard_ticket
             if (t is None or t.done) and now >= self._offboard_retry_at:
                 self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
                 self._offboard_retry_at = now + 1.0
-                self._event(EventLevel.WARNING, "link back: re-engaging OFFBOARD")
+                self._event(
+                    EventLevel.WARNING,
+                    "offboard failsafe after a setpoint gap or a link loss: re-engaging OFFBOARD",
+                )
             return
         if self._was_offboard:
             self.phase = Phase.HANDED_OVER

@@ -38,6 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("scenario")
     up.add_argument("--cohost", action="store_true", help="one simulator and one agent process")
     up.add_argument(
+        "--cohost-sims",
+        action="store_true",
+        help="one simulator process, one agent process per vehicle",
+    )
+    up.add_argument(
         "--external",
         nargs="+",
         metavar="URL",
@@ -64,16 +69,14 @@ def _up(args: argparse.Namespace) -> int:
         opts = FleetOptions(
             port_offset=args.port_offset,
             cohost=args.cohost,
+            cohost_sims=args.cohost_sims,
             external=tuple(args.external or ()),
             signing_key_file=args.signing_key_file,
             restart=args.restart,
         )
-        launcher = FleetLauncher(Path(args.scenario), Path("."), opts)
-        run_dir = (
-            Path(args.run_dir)
-            if args.run_dir
-            else Path("out/runs") / (f"{launcher.fleet}-sitl-{time.strftime('%Y%m%d-%H%M%S')}")
-        )
+        fleet = load_scenario(args.scenario).mission.fleet
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        run_dir = Path(args.run_dir) if args.run_dir else Path("out/runs") / f"{fleet}-sitl-{stamp}"
         launcher = FleetLauncher(Path(args.scenario), run_dir, opts)
     except (ConfigError, FleetError) as exc:
         print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
@@ -111,6 +114,18 @@ def _up(args: argparse.Namespace) -> int:
     return 0
 
 
+def _running(pid: int) -> bool:
+    """Whether ``pid`` runs (an exited process its parent has not reaped yet does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:  # no /proc: trust kill()
+        return True
+
+
 def _down(args: argparse.Namespace) -> int:
     fleet = args.fleet
     if fleet.endswith(".toml"):
@@ -133,9 +148,7 @@ def _down(args: argparse.Namespace) -> int:
         return 0
     deadline = time.monotonic() + args.timeout_s
     while time.monotonic() < deadline:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
+        if not _running(pid):
             print(f"tcpf-fleet: fleet {fleet!r} is down")
             return 0
         time.sleep(0.1)

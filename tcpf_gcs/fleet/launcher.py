@@ -53,6 +53,8 @@ class FleetOptions:
     """PortPlan offset (0: PX4 SITL's own ports)."""
     cohost: bool = False
     """One simulator process and one agent process for the whole fleet (for scale)."""
+    cohost_sims: bool = False
+    """One simulator process for the whole fleet, one agent process per vehicle."""
     external: tuple[str, ...] = ()
     """MAVLink URLs of already-running vehicles, one per vehicle in scenario order: no
     simulators are started and the agents attach to these."""
@@ -176,7 +178,7 @@ class FleetLauncher:
         ]
         ids = list(self.scenario.vehicle_ids)
         started = []
-        if self.options.cohost:
+        if self.options.cohost or self.options.cohost_sims:
             if ids != list(range(ids[0], ids[0] + len(ids))):
                 raise FleetError("--cohost needs consecutive vehicle ids")
             argv = [

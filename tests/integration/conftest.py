@@ -2,29 +2,15 @@
 
 from __future__ import annotations
 
-import random
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from fleet_helpers import assert_all_down, launch
 
-from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
-from tcpf_gcs.ports import check_free, find_free_plan
+from tcpf_gcs.fleet.launcher import FleetLauncher
 
-
-def launch(scenario: Path, run_dir: Path, **options: object) -> FleetLauncher:
-    n = 20
-    plan = find_free_plan(n, start=2000 + random.randrange(0, 40) * 300, step=300)
-    return FleetLauncher(scenario, run_dir, FleetOptions(port_offset=plan.offset, **options))
-
-
-def assert_all_down(launcher: FleetLauncher) -> None:
-    """No child left running and every port of the fleet free again."""
-    assert launcher.supervisor.running() == []
-    for p in launcher.supervisor.processes.values():
-        assert p.popen.returncode is not None
-    instances = [v - 1 for v in launcher.scenario.vehicle_ids]
-    check_free(launcher.plan.udp_ports(instances), [(launcher.plan.zenoh(0), "zenoh")])
+__all__ = ["assert_all_down", "launch"]
 
 
 @pytest.fixture

@@ -1,0 +1,132 @@
+"""The fleet launcher: up/down leaves nothing behind; crashes are reported by name."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from fleet_helpers import assert_all_down, launch
+
+from tcpf_gcs.ports import PortInUseError
+
+PAPER = Path("scenarios/paper_5quad.toml")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is not alive for our purpose (it is reaped by its parent).
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def test_crashed_children_are_reported_by_name_and_restarted(tmp_path: Path) -> None:
+    L = launch(PAPER, tmp_path / "run", restart=True)
+    try:
+        L.up()
+        sim = L.supervisor.processes["vehicle 3 simulator"]
+        agent = L.supervisor.processes["vehicle 5 agent"]
+        old_sim, old_agent = sim.pid, agent.pid
+        os.kill(old_sim, signal.SIGKILL)
+        os.kill(old_agent, signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        seen: list[str] = []
+        while len(seen) < 2 and time.monotonic() < deadline:
+            seen += [e.describe() for e in L.poll()]
+            time.sleep(0.05)
+        assert any(
+            s.startswith(f"vehicle 3 simulator (pid {old_sim}) killed by SIGKILL") for s in seen
+        ), seen
+        assert any(s.startswith(f"vehicle 5 agent (pid {old_agent})") for s in seen), seen
+        # Restarted under the same names, and the fleet becomes healthy again.
+        assert L.supervisor.processes["vehicle 3 simulator"].pid != old_sim
+        assert L.supervisor.processes["vehicle 5 agent"].pid != old_agent
+        L.wait_healthy(30.0)
+    finally:
+        L.down()
+        assert_all_down(L)
+
+
+def test_taken_port_is_a_clear_error(tmp_path: Path) -> None:
+    L = launch(PAPER, tmp_path / "run")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", L.plan.zenoh(0)))
+        s.listen()
+        with pytest.raises(PortInUseError, match=f"TCP port {L.plan.zenoh(0)} .fleet Zenoh router"):
+            L.up()
+    assert L.supervisor.processes == {}  # nothing was started
+
+
+def test_cli_up_and_down_leave_no_process_and_no_port(tmp_path: Path) -> None:
+    probe = launch(PAPER, tmp_path / "probe")  # only to pick a free port block
+    offset = probe.plan.offset
+    run_dir = tmp_path / "run"
+    state_dir = tmp_path / "state"
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tcpf_gcs.fleet.cli",
+            "up",
+            str(PAPER),
+            "--port-offset",
+            str(offset),
+            "--run-dir",
+            str(run_dir),
+            "--state-dir",
+            str(state_dir),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        assert up.stdout is not None
+        while time.monotonic() < deadline:
+            line = up.stdout.readline()
+            lines.append(line)
+            if "up in" in line or not line:
+                break
+        assert any("up in" in x for x in lines), "".join(lines)
+        children = json.loads((run_dir / "run.json").read_text())["processes"]
+        assert len(children) == 10 and all(_alive(pid) for pid in children.values())
+        down = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tcpf_gcs.fleet.cli",
+                "down",
+                str(PAPER),
+                "--state-dir",
+                str(state_dir),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert down.returncode == 0, down.stderr
+        assert up.wait(30) == 0
+        assert not any(_alive(pid) for pid in children.values())
+        probe_instances = [v - 1 for v in probe.scenario.vehicle_ids]
+        from tcpf_gcs.ports import check_free
+
+        check_free(probe.plan.udp_ports(probe_instances), [(probe.plan.zenoh(0), "zenoh")])
+        assert not (state_dir / "paper.json").exists()
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGTERM)
+            up.wait(30)
