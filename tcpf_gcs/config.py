@@ -43,6 +43,7 @@ __all__ = [
     "load_toml",
     "parse",
     "schema_markdown",
+    "to_toml",
 ]
 
 T = TypeVar("T")
@@ -379,3 +380,85 @@ def schema_markdown(cls: type, table: str, *, array: bool = False) -> str:
             is_array = get_origin(tp) is tuple
             subs.append(schema_markdown(sub, f"{table}.{f.name}", array=is_array))
     return "\n".join(lines) + "\n" + "".join("\n" + s for s in subs)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+def _plain(value: Any) -> Any:
+    """A dataclass tree as TOML-ready values (None fields omitted; Fractions as decimals)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = {}
+        for f in dataclasses.fields(value):
+            if not f.init:
+                continue
+            v = getattr(value, f.name)
+            if v is not None:
+                out[f.name] = _plain(v)
+        return out
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, Fraction):
+        for k in range(19):
+            scaled = value * 10**k
+            if scaled.denominator == 1:
+                return Decimal(scaled.numerator).scaleb(-k)
+        raise ValueError(f"{value} has no exact decimal form; it cannot be written to TOML")
+    return value
+
+
+def _scalar(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, Decimal):
+        text = format(v, "f")
+        return text if "." in text else text + ".0"
+    if isinstance(v, float):
+        if v != v or v in (float("inf"), float("-inf")):
+            raise ValueError(f"{v} cannot be written to TOML by tcpf (finite numbers only)")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_scalar(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def _emit(table: dict[str, Any], prefix: str, lines: list[str]) -> None:
+    subs = []
+    for k, v in table.items():
+        if isinstance(v, dict) or _is_table_array(v):
+            subs.append((k, v))
+        else:
+            lines.append(f"{k} = {_scalar(v)}")
+    for k, v in subs:
+        name = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            lines.append("")
+            lines.append(f"[{name}]")
+            _emit(v, name, lines)
+        else:
+            for item in v:
+                lines.append("")
+                lines.append(f"[[{name}]]")
+                _emit(item, name, lines)
+
+
+def to_toml(obj: Any, header: str = "") -> str:
+    """Write a configuration dataclass as TOML that :func:`parse` reads back to an equal value.
+
+    ``header`` lines are written first as comments. Fractions are written as exact decimals
+    (a Fraction without one is an error); None fields are omitted (they are the defaults).
+    """
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    _emit(_plain(obj), "", lines)
+    return "\n".join(lines).lstrip("\n") + "\n"

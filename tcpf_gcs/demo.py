@@ -56,9 +56,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         a3 = check_assumption3(sc.schedule, sc.network.T_s, sc.network.delta_s)
         rate = exact_rate(sc.schedule, sc.mission.gains.a, sc.mission.gains.b)
         verdict = "holds" if a3.holds else "FAILS"
-        say(f"Assumption 3 with T = {float(a3.T_s):g} s, δ = {float(a3.delta_s):g} s {verdict} "
+        say(
+            f"Assumption 3 with T = {float(a3.T_s):g} s, δ = {float(a3.delta_s):g} s {verdict} "
             f"(δ* = {float(a3.delta_star_s):g} s); exact convergence rate "
-            f"{rate.rate_per_s:.3f} 1/s (time constant {rate.time_constant_s:.2f} s)")
+            f"{rate.rate_per_s:.3f} 1/s (time constant {rate.time_constant_s:.2f} s)"
+        )
 
     # 2. SITL.
     sitl_dir = out / "sitl"
@@ -68,10 +70,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     say(f"bringing up {sc.n} simulated quadrotors and their agents (port offset {plan.offset})")
     try:
         launcher.up()
-        say(f"fleet healthy after {launcher.bring_up_s:.1f} s; Zenoh router "
-            f"{launcher.plan.zenoh_endpoint()}")
-        view = FleetView(launcher.session, launcher.clock.monotonic,
-                         sitl_dir / "gcs" / "events.csv")
+        say(
+            f"fleet healthy after {launcher.bring_up_s:.1f} s; Zenoh router "
+            f"{launcher.plan.zenoh_endpoint()}"
+        )
+        view = FleetView(
+            launcher.session, launcher.clock.monotonic, sitl_dir / "gcs" / "events.csv"
+        )
         try:
             mission = run_mission(launcher.session, sc, view, progress=say)
         finally:
@@ -99,11 +104,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     comp = build_comparison(sitl_dir, lock_dir, out / "comparison")
     say(f"reports written: {sitl_report.out_dir}, {lock_report.out_dir}, {comp.out_dir}")
     console.print()
-    console.print(summary_text(sitl_report.summary))
-    console.print(comp.comparison_txt.read_text(encoding="utf-8"))
-    console.print(f"[bold]Report:[/bold] {sitl_report.out_dir}/ (figures and summary), "
-                  f"comparison with lockstep in {comp.out_dir}/; "
-                  f"demo took {time.monotonic() - t_start:.0f} s")
+    console.print(summary_text(sitl_report.summary), markup=False)
+    console.print(comp.comparison_txt.read_text(encoding="utf-8"), markup=False)
+    console.print(
+        f"[bold]Report:[/bold] {sitl_report.out_dir}/ (figures and summary), "
+        f"comparison with lockstep in {comp.out_dir}/; "
+        f"demo took {time.monotonic() - t_start:.0f} s"
+    )
     return 0
 
 

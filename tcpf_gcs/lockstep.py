@@ -20,6 +20,7 @@ directory has the layout of a SITL run (``docs/user-guide.md``).
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import time
@@ -70,12 +71,14 @@ class InProcessBus:
         self._servers: dict[int, Callable[[Any], Any]] = {}
         self._queue: list[tuple[type, _Received]] = []
         self.alive: set[int] = set()
-        self.events: list[tuple[float, int, str]] = []
-        """(time, sender, text) of every Event published."""
+        self.events: list[tuple[float, int, float, int, str]] = []
+        """(time, sender, mission time, level, text) of every Event published."""
 
     def publish(self, sender_id: int, body: Any, *, mission_time_s: float = math.nan) -> None:
         if isinstance(body, Event):
-            self.events.append((self._clock.t_s, sender_id, body.text))
+            self.events.append(
+                (self._clock.t_s, sender_id, mission_time_s, int(body.level), body.text)
+            )
         rx = _Received(_Header(sender_id, mission_time_s), body, self._clock.monotonic())
         self._queue.append((type(body), rx))
 
@@ -118,7 +121,7 @@ class LockstepResult:
     """Wall-clock duration of the run, s."""
     sim_s: float
     """Simulated time, s."""
-    events: list[tuple[float, int, str]] = field(default_factory=list)
+    events: list[tuple[float, int, float, int, str]] = field(default_factory=list)
 
     @property
     def arrival_spread_s(self) -> float:
@@ -232,7 +235,7 @@ def run_lockstep(
     out = Path(run_dir) if run_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "scenario.toml").write_text(scenario.text, encoding="utf-8")
+        (out / "scenario.toml").write_text(scenario.to_toml(), encoding="utf-8")
     h = LockstepHarness(scenario, out, physics_hz)
     try:
         replies = h.command_all(Command.prepare, timeout_s=10.0)
@@ -289,8 +292,10 @@ def run_lockstep(
             ),
             encoding="utf-8",
         )
-        with (out / "events.csv").open("w", encoding="utf-8") as f:
-            f.write("t_s,sender,text\n")
-            for t, sender, text in h.bus.events:
-                f.write(f'{t!r},{sender},"{text.replace(chr(34), chr(39))}"\n')
+        events = out / "gcs" / "events.csv"  # the layout of a SITL run (FleetView's file)
+        events.parent.mkdir(parents=True, exist_ok=True)
+        with events.open("w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(["received_s", "sender", "mission_time_s", "level", "text"])
+            w.writerows(h.bus.events)
     return result

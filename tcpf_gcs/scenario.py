@@ -32,6 +32,7 @@ from tcpf_gcs.config import (
     loads_toml,
     parse,
     schema_markdown,
+    to_toml,
 )
 from tcpf_gcs.coordination import Gains, PaceProfile
 from tcpf_gcs.frames import Geodetic
@@ -423,6 +424,29 @@ class Scenario:
     def has_trajectories(self) -> bool:
         """Whether every vehicle has a trajectory (needed to fly)."""
         return {t.vehicle for t in self.trajectories} == set(self.vehicle_ids)
+
+    def _file(self) -> _ScenarioFile:
+        return _ScenarioFile(
+            mission=self.mission,
+            network=self.network,
+            vehicles=self.vehicles,
+            trajectories=self.trajectories,
+            vehicle_model=self.vehicle_model,
+            wind=self.wind,
+            agent=self.agent,
+            autopilot_params=self.autopilot_params,
+        )
+
+    def to_toml(self) -> str:
+        """This scenario as TOML: its own file text if it still describes it (e.g. not changed
+        with ``dataclasses.replace``), else a regenerated file (comments are then lost)."""
+        if self.text:
+            try:
+                if loads_scenario(self.text, self.source)._file() == self._file():
+                    return self.text
+            except ConfigError:
+                pass
+        return to_toml(self._file(), header=f"Scenario flown, regenerated from {self.source}")
 
     def gamma0(self, vehicle_id: int) -> tuple[float, float]:
         """Initial (γ, γ̇) of a vehicle."""

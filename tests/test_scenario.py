@@ -58,3 +58,24 @@ def test_decimals_are_exact() -> None:
     )
     sc = loads_scenario(text, "inline")
     assert sc.schedule.period_s == Fraction(1, 5)  # 0.1 + 0.1 exactly, not 0.2000000001
+
+
+@pytest.mark.parametrize("path", sorted(Path("scenarios").glob("*.toml")), ids=lambda p: p.name)
+def test_committed_scenarios_round_trip_through_toml(path: Path) -> None:
+    """Writing a scenario and reading it back gives the same scenario (exact decimals kept)."""
+    import dataclasses
+
+    from tcpf_gcs.config import to_toml
+
+    if path.name.endswith(".plan.toml"):
+        pytest.skip("a planner spec, not a scenario")
+    sc = load_scenario(path)
+    assert sc.to_toml() == sc.text  # unchanged: the file itself
+    again = loads_scenario(to_toml(sc._file()), "regenerated")
+    assert again._file() == sc._file()
+    assert again.schedule == sc.schedule
+    changed = dataclasses.replace(
+        sc,
+        mission=dataclasses.replace(sc.mission, gains=dataclasses.replace(sc.mission.gains, a=0.0)),
+    )
+    assert loads_scenario(changed.to_toml()).mission.gains.a == 0.0

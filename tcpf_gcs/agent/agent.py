@@ -74,6 +74,9 @@ __all__ = ["Agent", "AgentTransport", "Phase"]
 
 Phase = AgentPhase
 
+_SUMMARY_EVERY = 200
+"""Ticks between refreshes of the summary kept for ``summary.json``."""
+
 _SETPOINT_GAP_S = 0.5
 """A pause of the agent's setpoint stream longer than this is a stall of ours."""
 
@@ -284,6 +287,8 @@ class Agent:
         self._flush_events(mission_t)
         if self.log is not None:
             self.log.write(self._row(now, mission_t, st, link_ok))
+            if self._tick % _SUMMARY_EVERY == 0:  # a crashed agent still leaves a summary
+                self.log.summary = self.summary(latency=False)
         self._tick += 1
 
     def _update_vehicle(self, st: VehicleState | None, link_ok: bool, now: float) -> None:
@@ -655,8 +660,9 @@ class Agent:
             **kw,
         )
 
-    def summary(self) -> dict[str, Any]:
-        """The vehicle's mission summary (written to ``summary.json``)."""
+    def summary(self, *, latency: bool = True) -> dict[str, Any]:
+        """The vehicle's mission summary (written to ``summary.json``); ``latency=False``
+        leaves out the latency quantiles (they sort every kept sample)."""
         return {
             "vehicle_id": self.vehicle_id,
             "phase": self.phase.name,
@@ -672,7 +678,7 @@ class Agent:
                     "dropped_by_loss": s.dropped_by_loss,
                     "stale": s.stale,
                     "used": s.used,
-                    **s.quantiles_ms(),
+                    **(s.quantiles_ms() if latency else {}),
                 }
                 for j, s in sorted(self.emulator.stats.items())
             },
