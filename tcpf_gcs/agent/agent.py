@@ -277,6 +277,8 @@ class Agent:
         if self.phase in (Phase.PREPARING, Phase.READY) and mission_t >= 0.0:
             self._start_running()
         if self.coordinator is not None and self.phase in (Phase.RUNNING, Phase.ARRIVED):
+            # Fresh mission time: γ is published for the instant it is computed for.
+            mission_t = self.mission_time()
             self._coordinate(mission_t)
         if self.phase == Phase.PREPARING:
             self._prepare(st, now)
@@ -436,7 +438,8 @@ class Agent:
         if st.in_offboard:
             self._was_offboard = True
             return
-        if now - self._link_lost_at <= 5.0 or now - self._sp_gap_at <= 5.0:
+        stalled = now - self._last_sp_s > _SETPOINT_GAP_S  # this very tick comes late
+        if now - self._link_lost_at <= 5.0 or now - self._sp_gap_at <= 5.0 or stalled:
             # Offboard-loss failsafe after a link loss or a stall of our own setpoint stream:
             # ask for OFFBOARD again (we are streaming).
             t = self._offboard_ticket

@@ -492,6 +492,18 @@ class MavlinkSettings:
     """Wait for the final ACK after a MAV_RESULT_IN_PROGRESS, s (renewed by each one)."""
     telemetry_rate_hz: float = 50.0
     """Rate requested for LOCAL_POSITION_NED and ATTITUDE_QUATERNION."""
+    other_stream_rates_hz: tuple[tuple[str, float], ...] = (
+        ("ATTITUDE", 5.0),
+        ("GLOBAL_POSITION_INT", 5.0),
+        ("HIGHRES_IMU", 2.0),
+        ("GPS_RAW_INT", 1.0),
+        ("VFR_HUD", 2.0),
+        ("POSITION_TARGET_LOCAL_NED", 2.0),
+        ("ATTITUDE_TARGET", 2.0),
+    )
+    """Rates requested for streams the agent does not use (PX4's "onboard" link sends them
+    at up to 100 Hz; decoding them would cost the agent more CPU than everything else it
+    does). The GCS link of the vehicle is not affected; a rate of 0 disables the stream."""
     request_period_s: float = 1.5
     """Period of repeated requests (origin, home, hover parameter) until answered, s."""
     heartbeat_period_s: float = 1.0
@@ -523,6 +535,11 @@ class MavlinkSettings:
             "link_timeout_s",
             "reboot_backstep_s",
         )
+        for name, hz in self.other_stream_rates_hz:
+            if not hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"):
+                raise ValueError(f"other_stream_rates_hz: unknown MAVLink message {name!r}")
+            if not (math.isfinite(hz) and hz >= 0):
+                raise ValueError(f"other_stream_rates_hz: rate of {name} must be >= 0, got {hz}")
         for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -800,7 +817,13 @@ class MavlinkLink(VehicleLink):
         self._param_wanted: float | None = None  # next PARAM_REQUEST_READ time
         self._next_heartbeat_s = -math.inf
         self._hold_followup_s: float | None = None
-        self._interval_us = 1e6 / s.telemetry_rate_hz
+        self._interval_us: dict[int, float] = {
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1e6 / s.telemetry_rate_hz,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1e6 / s.telemetry_rate_hz,
+        }
+        for name, hz in s.other_stream_rates_hz:
+            mid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+            self._interval_us[mid] = 1e6 / hz if hz > 0 else -1.0
 
         self._handlers: dict[int, Callable[[Any, float], None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
@@ -1427,10 +1450,7 @@ class MavlinkLink(VehicleLink):
 
     def _on_connect(self, now_s: float, *, reboot: bool) -> None:
         """(Re)start the requests a new or returning vehicle needs."""
-        for mid in (
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-        ):
+        for mid in self._interval_us:
             self._wanted_intervals[mid] = now_s
         for mid in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_HOME_POSITION):
             self._wanted_msgs[mid] = now_s
@@ -1449,7 +1469,7 @@ class MavlinkLink(VehicleLink):
                 self._setting_interval.add(mid)
                 cmd = MavCommand(
                     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (float(mid), self._interval_us, 0.0, 0.0, 0.0, 0.0, 0.0),
+                    (float(mid), self._interval_us[mid], 0.0, 0.0, 0.0, 0.0, 0.0),
                     f"set interval of {mavlink.mavlink_map[mid].msgname}",
                 )
                 self._enqueue(_Pending(cmd.label, (cmd,), None, self._interval_done(mid)), now_s)
