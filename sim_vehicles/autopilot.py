@@ -190,6 +190,7 @@ class _RtlPhase(IntEnum):
 
 _ARMING_PREVENTED = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL)
 _GYRO_D_TAU_S = 1.0 / (2.0 * math.pi * 30.0)  # angular-acceleration filter (30 Hz)
+_MAX_EVENTS = 100
 _FAILSAFE_HOLD_ACTIONS = (0, 1, 2, 5)
 
 
@@ -331,6 +332,8 @@ class Autopilot:
 
     def _event(self, severity: MavSeverity, text: str) -> None:
         self.events.append((severity, text))
+        if len(self.events) > _MAX_EVENTS:  # nobody drains them (e.g. a lockstep harness)
+            del self.events[: len(self.events) - _MAX_EVENTS]
 
     # ------------------------------------------------------------------ queries
 

@@ -644,6 +644,8 @@ class MavlinkEndpoint:
     @staticmethod
     def _bind(host: str, port: int, purpose: str) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # Room for bursts (many clients, a flood) while the loop is busy stepping.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
             s.bind((host, port))
         except OSError as exc:

@@ -38,9 +38,22 @@ def idle_vehicle() -> Iterator[tuple[SimProcess, MavClient]]:
 
 @pytest.fixture
 def flying(start_sim) -> Iterator[tuple[SimProcess, MavClient]]:
-    """A vehicle armed and hovering at the takeoff altitude, in AUTO.LOITER."""
+    """A vehicle armed and hovering at the takeoff altitude, in AUTO.LOITER.
+
+    COM_OF_LOSS_T is 2 s (1 s wall at speedup 2) so that a test thread streaming setpoints
+    at 20 Hz on a loaded machine does not trip the failsafe by accident.
+    """
     plan = random_plan(1)
-    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", SPEEDUP)
+    proc = start_sim(
+        "--instance",
+        "0",
+        "--port-offset",
+        str(plan.offset),
+        "--speedup",
+        SPEEDUP,
+        "--param",
+        "COM_OF_LOSS_T=2",
+    )
     c = MavClient(proc.ports.offboard_remote)
     try:
         c.wait_heartbeat()

@@ -93,7 +93,18 @@ async def _fly(port: int) -> dict[str, object]:
 
 def test_mavsdk_flies_it_like_px4_sitl(start_sim) -> None:
     plan = random_plan(1)
-    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", "2")
+    # COM_OF_LOSS_T = 3 s: MAVSDK's 20 Hz setpoint thread must not trip the offboard failsafe
+    # when this shared machine stalls it (the failsafe itself is tested elsewhere).
+    proc = start_sim(
+        "--instance",
+        "0",
+        "--port-offset",
+        str(plan.offset),
+        "--speedup",
+        "2",
+        "--param",
+        "COM_OF_LOSS_T=3",
+    )
     seen = asyncio.run(asyncio.wait_for(_fly(proc.ports.offboard_remote), 180))
     assert seen["sysid"] == 1
     assert seen["armable"] is True

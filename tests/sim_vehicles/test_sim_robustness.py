@@ -255,6 +255,8 @@ def test_fuzzed_input_leaves_the_vehicle_flying(start_sim) -> None:
                     + rng.choice(good)
                 )
             raw.sendto(data, dest)
+            if k % 50 == 49:
+                c.wait("ATTITUDE")  # let the vehicle drain its socket (a bounded wait)
         for m in good:
             raw.sendto(m, dest)
         # Still flying, holding its position, in the same mode.
