@@ -278,7 +278,7 @@ class Agent:
             self._start_running()
         if self.coordinator is not None and self.phase in (Phase.RUNNING, Phase.ARRIVED):
             # Fresh mission time: γ is published for the instant it is computed for.
-            mission_t = self.mission_time()
+            mission_t = self.mission_time()  # (also the time logged for this tick)
             self._coordinate(mission_t)
         if self.phase == Phase.PREPARING:
             self._prepare(st, now)

@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 (DESIGN §5)
+from px4_reference import PX4_OFFBOARD_MESSAGES
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -50,26 +51,6 @@ from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
 SPEEDUP = "2"
 NAN = math.nan
 TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-
-PX4_OFFBOARD_MESSAGES = frozenset(
-    {
-        # https://docs.px4.io/main/en/flight_modes/offboard.html ("MAVLink Messages")
-        "SET_POSITION_TARGET_LOCAL_NED",
-        "SET_POSITION_TARGET_GLOBAL_INT",
-        "SET_ATTITUDE_TARGET",
-        # https://docs.px4.io/main/en/mavlink/protocols ("Supported Microservices"):
-        # Heartbeat/Connection Protocol
-        "HEARTBEAT",
-        # Command Protocol
-        "COMMAND_LONG",
-        "COMMAND_INT",
-        # Parameter Protocol
-        "PARAM_REQUEST_READ",
-        "PARAM_REQUEST_LIST",
-        "PARAM_SET",
-    }
-)
-"""What PX4 documents for an offboard/companion client to send (pages cited per entry)."""
 
 
 # --------------------------------------------------------------------------- helpers
