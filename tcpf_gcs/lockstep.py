@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -235,6 +236,7 @@ def run_lockstep(
     out = Path(run_dir) if run_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(out / "vehicles", ignore_errors=True)  # logs of an earlier run there
         (out / "scenario.toml").write_text(scenario.to_toml(), encoding="utf-8")
     h = LockstepHarness(scenario, out, physics_hz)
     try:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import collections
 import math
+import statistics
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -73,6 +74,12 @@ from tcpf_gcs.wire import (
 __all__ = ["Agent", "AgentTransport", "Phase"]
 
 Phase = AgentPhase
+
+_SAME_START_NS = 50_000_000
+"""A START within 50 ms of the mission start in force is the same start (rejoin estimates)."""
+
+_REJOIN_SAMPLES = 5
+"""Neighbour samples (within the last second) a restarted agent needs to rejoin a mission."""
 
 _SUMMARY_EVERY = 200
 """Ticks between refreshes of the summary kept for ``summary.json``."""
@@ -197,6 +204,11 @@ class Agent:
         self._active: list[_PendingCommand] = []
         self._active_prepare: list[_PendingCommand] = []
         self._used_now: tuple[int, ...] = ()
+        self._heard: collections.deque[tuple[int, float, int, float, float]] = collections.deque(
+            maxlen=200
+        )
+        self._rejoining = False
+        self._airborne_at_boot: bool | None = None  # only an agent started mid-flight rejoins
         self._tick = 0
         self._t_start = clock.monotonic()
         self._stream_since: float | None = None
@@ -273,7 +285,20 @@ class Agent:
         self._update_vehicle(st, link_ok, now)
         self._drain_inbox(now, mission_t)
         self._process_commands(st, mission_t)
-        self._watch_mode(st, now, link_ok)
+        if self._airborne_at_boot is None and st is not None and link_ok:
+            self._airborne_at_boot = st.armed and st.landed_state == int(LandedState.IN_AIR)
+        if (
+            self.phase == Phase.IDLE
+            and self.t0_ns is None
+            and self.config.rejoin
+            and (self._airborne_at_boot)
+        ):
+            self._maybe_rejoin(st, now)
+            mission_t = self.mission_time()
+        if self._rejoining:
+            self._rejoin_offboard(st, now)
+        else:
+            self._watch_mode(st, now, link_ok)
         if self.phase in (Phase.PREPARING, Phase.READY) and mission_t >= 0.0:
             self._start_running()
         if self.coordinator is not None and self.phase in (Phase.RUNNING, Phase.ARRIVED):
@@ -309,10 +334,87 @@ class Agent:
         inbox = self._inbox
         while inbox:
             sender, g, gd, sent_t, rx_s = inbox.popleft()
-            if math.isnan(mission_t) or math.isnan(sent_t):
-                continue  # no mission yet: nothing to coordinate
+            if math.isnan(sent_t):
+                continue
+            if math.isnan(mission_t):
+                # No mission start known here, but neighbours fly one: remember them (rejoin).
+                wall_rx = self.clock.wall_ns() - round((now - rx_s) * 1e9)
+                self._heard.append((wall_rx, sent_t, sender, g, gd))
+                continue
             arrived = mission_t - (now - rx_s)
             self.emulator.offer(sender, g, gd, sent_t, arrived)
+
+    # ------------------------------------------------------------------ rejoining
+
+    def _maybe_rejoin(self, st: VehicleState | None, now: float) -> None:
+        """Take a running mission up again (an agent started while its vehicle was airborne).
+
+        Mission time 0 comes from the neighbours' samples, γ from the trajectory point nearest
+        the vehicle (so the first setpoint is where the vehicle is), γ̇ from the neighbours.
+        """
+        if (
+            st is None
+            or not st.armed
+            or st.landed_state != int(LandedState.IN_AIR)
+            or self.frames is None
+            or math.isnan(self._p_enu[0])
+        ):
+            return
+        wall = self.clock.wall_ns()
+        recent = [h for h in self._heard if wall - h[0] <= 1_000_000_000 and h[1] >= 0.0]
+        if len(recent) < _REJOIN_SAMPLES:
+            return
+        t0 = int(statistics.median(h[0] - round(h[1] * 1e9) for h in recent))
+        t_now = (wall - t0) / 1e9
+        latest: dict[int, tuple[float, float, float]] = {}
+        for _w, t_j, j, g, gd in recent:
+            if j not in latest or t_j > latest[j][0]:
+                latest[j] = (t_j, g, gd)
+        g_nb = statistics.fmean(g + gd * (t_now - t_j) for t_j, g, gd in latest.values())
+        gd_nb = statistics.fmean(gd for _t, _g, gd in latest.values())
+        lo, hi = max(0.0, g_nb - 5.0), min(self.t_f_s, g_nb + 2.0)
+        grid = np.linspace(lo, hi, max(2, int((hi - lo) / 0.01) + 1))
+        d = np.linalg.norm(self.trajectory.position(grid) - np.array(self._p_enu), axis=1)
+        g_me = float(grid[int(np.argmin(d))])
+        self.t0_ns = t0
+        sc = self.scenario
+        self.coordinator = Coordinator(
+            me=self.vehicle_id,
+            schedule=sc.schedule,
+            gains=sc.mission.gains,
+            pace=self.pace,
+            gamma=g_me,
+            gamma_dot=min(1.5, max(0.5, gd_nb)),
+            t_s=t_now,
+            stale_timeout_s=self.config.stale_timeout_s,
+            extrapolate=self.config.extrapolate_neighbours,
+            max_step_s=1.0 / self.config.coord_rate_hz,
+        )
+        self.phase = Phase.RUNNING
+        self._rejoining = True
+        self._stream_since = now
+        self._heard.clear()
+        self._event(
+            EventLevel.WARNING,
+            f"rejoined the mission at mission time {t_now:.2f} s with γ = {g_me:.2f} s "
+            f"(neighbours' γ {g_nb:.2f} s), {float(d.min()):.2f} m from the trajectory",
+        )
+
+    def _rejoin_offboard(self, st: VehicleState | None, now: float) -> None:
+        """After a rejoin: stream for the warm-up, then ask for OFFBOARD (once engaged, done)."""
+        if st is None:
+            return
+        if st.in_offboard:
+            self._rejoining = False
+            self._was_offboard = True
+            return
+        t = self._offboard_ticket
+        warm = self._stream_since is not None and now - self._stream_since >= (
+            self.config.offboard_warmup_s
+        )
+        if warm and (t is None or t.done) and now >= self._offboard_retry_at:
+            self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
+            self._offboard_retry_at = now + 1.0
 
     # ------------------------------------------------------------------ coordination
 
@@ -537,7 +639,8 @@ class Agent:
         t0 = p.command.t0_utc_ns
         assert t0 is not None
         if self.t0_ns is not None:
-            if self.t0_ns == t0:
+            if abs(self.t0_ns - t0) <= _SAME_START_NS:  # equal, or our rejoin estimate of it
+                self.t0_ns = t0
                 self._reply(p, ReplyStatus.OK, "already started with this mission time 0")
             else:
                 self._reply(p, ReplyStatus.REJECTED, "a different mission start is in force")

@@ -38,6 +38,9 @@ class AgentConfig:
     """Setpoints are streamed this long before OFFBOARD is requested (PX4 needs > 2 Hz first), s."""
     link_timeout_s: float = 1.0
     """Telemetry older than this means the MAVLink link is lost, s."""
+    rejoin: bool = True
+    """A (re)started agent whose vehicle is airborne while its neighbours fly the mission takes
+    the mission up again (mission time from the neighbours, γ from the vehicle's position)."""
 
     def __post_init__(self) -> None:
         for name in (

@@ -132,9 +132,13 @@ class FlightLog:
     def __init__(self, directory: Path | str, flush_every: int = 100) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        self._file: TextIO = (self.directory / "flight.csv").open("w", newline="", encoding="utf-8")
+        path = self.directory / "flight.csv"
+        # A restarted agent appends to its vehicle's log (its t_s clock starts again).
+        resume = path.exists() and path.stat().st_size > 0
+        self._file: TextIO = path.open("a" if resume else "w", newline="", encoding="utf-8")
         self._csv = csv.writer(self._file)
-        self._csv.writerow(COLUMNS)
+        if not resume:
+            self._csv.writerow(COLUMNS)
         self._rows = 0
         self._flush_every = flush_every
         self.summary: dict[str, Any] = {}

@@ -23,6 +23,7 @@ import json
 import math
 import os
 import shlex
+import shutil
 import sys
 import threading
 import time
@@ -248,6 +249,8 @@ class FleetLauncher:
     def up(self) -> None:
         """Start everything and wait until every vehicle is healthy (FleetError otherwise)."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # Agents append to their vehicle's log when restarted; a new run starts empty.
+        shutil.rmtree(self.run_dir / "vehicles", ignore_errors=True)
         (self.run_dir / "scenario.toml").write_text(self.scenario.text, encoding="utf-8")
         self._check_ports()
         t_start = time.monotonic()
