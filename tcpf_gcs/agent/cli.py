@@ -59,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-password-file", help="file holding the Zenoh password")
     p.add_argument("--log-dir", help="write flight logs to LOG_DIR/<vehicle id>/")
     p.add_argument("--duration-s", type=float, help="stop after this long (tests)")
+    p.add_argument(
+        "--no-mavlink-relay",
+        action="store_true",
+        help="never relay the vehicle's MAVLink to `tcpf-gcs bridge` (default: relay on demand)",
+    )
     return p
 
 
@@ -72,6 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         load_signing_key,
         offboard_url,
     )
+    from tcpf_gcs.agent.mavlink_relay import MavlinkRelay, relay_receive_patterns
     from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
 
     try:
@@ -115,7 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenario.mission.fleet,
             zs,
             clock=clock.monotonic,
-            receive=coord_receive_patterns(scenario, args.vehicle),
+            receive=coord_receive_patterns(scenario, args.vehicle)
+            + (() if args.no_mavlink_relay else relay_receive_patterns(args.vehicle)),
         )
         for k, vid in enumerate(args.vehicle):
             url = urls[k] if urls else offboard_url(plan.vehicle(vid - 1))
@@ -128,6 +135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 clock=clock,
                 settings=MavlinkSettings(signing_key=key, tlog_path=tlog),
             )
+            if not args.no_mavlink_relay:  # on demand: idle unless a bridge is running
+                links[vid] = MavlinkRelay(session, links[vid], clock=clock.monotonic).wrap()
         host = AgentHost(scenario, links, session, clock=clock, log_dir=log_dir)
     except (TransportError, PortInUseError, OSError, ValueError) as exc:
         for link in links.values():

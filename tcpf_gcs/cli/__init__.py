@@ -21,7 +21,17 @@ EXIT_FAIL = 1
 EXIT_BAD_INPUT = 2
 
 # Sub-command modules, in help order. A module missing here is not a command.
-_COMMANDS = ("scenario", "topology", "plan", "simulate", "report")
+_COMMANDS = (
+    "scenario",
+    "topology",
+    "plan",
+    "simulate",
+    "report",
+    "fleet_commands",
+    "monitor",
+    "mission",
+    "bridge",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -115,6 +115,10 @@ class FleetView:
         with self._lock:
             return self._latest.get(vehicle_id)
 
+    def now_s(self) -> float:
+        """The view's clock now (the session clock that stamps ``received_s``)."""
+        return self._clock()
+
     def age_s(self, vehicle_id: int) -> float:
         """Seconds since that vehicle's last telemetry (inf if never)."""
         snap = self.get(vehicle_id)

@@ -13,7 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from tcpf_gcs.gcs.fleet_view import FleetView
+from tcpf_gcs.gcs.fleet_view import FleetView, VehicleSnapshot
+from tcpf_gcs.gcs.pacing import GammaSample, OnTimePacer
 from tcpf_gcs.scenario import Scenario
 from tcpf_gcs.wire import AgentPhase, Command, EventLevel, LandedState, Reply
 
@@ -36,6 +37,8 @@ class MissionOutcome:
     telemetry before and the first after (the agents' own logs have the exact instants)."""
     steps_s: dict[str, float] = field(default_factory=dict)
     """Wall time of each step."""
+    pace_changes: list[tuple[float, float]] = field(default_factory=list)
+    """(mission time, γ̇_d) of each on-time pace change sent."""
 
 
 def start_points_enu(scenario: Scenario) -> dict[int, tuple[float, float, float]]:
@@ -84,13 +87,16 @@ def run_mission(
     land: bool = True,
     hold_after_s: float = 1.0,
     takeoff_alt_m: float = 5.0,
+    fly_for_s: float | None = None,
     wall_ns: Callable[[], int] = time.time_ns,
+    pacer: OnTimePacer | None = None,
 ) -> MissionOutcome:
     """Fly ``scenario`` with the agents reachable through ``session``.
 
     The vehicles take off to ``takeoff_alt_m`` (AUTO.TAKEOFF at PX4's slow takeoff speed),
     then PREPARE flies each in OFFBOARD to its start point; mission time 0 is announced
-    ``start_lead_s`` ahead.
+    ``start_lead_s`` ahead. With a ``pacer`` (on-time mode), its pace changes are sent to
+    every vehicle during the flight (a refused change is reported, the mission goes on).
 
     Raises
     ------
@@ -160,6 +166,24 @@ def run_mission(
                     out.arrival_s[v] = t
             if len(out.arrival_s) == len(ids):
                 return
+            gone = sorted(
+                v
+                for v in ids
+                if v not in out.arrival_s
+                and (s := snap.get(v)) is not None
+                and s.telemetry.phase == AgentPhase.HANDED_OVER
+            )
+            if gone:  # it will never arrive: do not wait for the deadline
+                raise MissionError(
+                    f"vehicle(s) {gone} left the mission before arriving (handed over to the "
+                    "autopilot: a mode change, a failsafe or a command of another ground station)"
+                )
+            if fly_for_s is not None:
+                now_mt = max((snap[v].mission_time_s for v in ids if v in snap), default=-1.0)
+                if now_mt >= fly_for_s:
+                    return
+            if pacer is not None:
+                pace(snap)
             # γ_i − t_i removes the skew between snapshots taken at different instants.
             lag = [
                 snap[v].telemetry.gamma - snap[v].mission_time_s
@@ -178,12 +202,42 @@ def run_mission(
                 raise MissionError(f"vehicle(s) {missing} did not arrive in time")
             time.sleep(0.02)
 
+    def pace(snap: dict[int, VehicleSnapshot]) -> None:
+        assert pacer is not None
+        now = view.now_s()
+        flying = [
+            s
+            for v in ids
+            if (s := snap.get(v)) is not None
+            and s.telemetry.phase in (AgentPhase.RUNNING, AgentPhase.ARRIVED)
+        ]
+        samples = [
+            GammaSample(s.mission_time_s, s.telemetry.gamma, s.telemetry.gamma_dot) for s in flying
+        ]
+        mt = max((s.mission_time_s + (now - s.received_s) for s in flying), default=math.nan)
+        decision = pacer.update(samples, mt)
+        if decision is None:
+            return
+        cmd = Command.pace(decision.rate, decision.at_mission_time_s)
+        replies = session.command(ids, cmd, timeout_s=1.0)
+        bad = sorted(v for v, r in replies.items() if not r.ok)
+        text = f"on time: γ̇_d = {decision.rate:.3f} from t = {decision.at_mission_time_s:.2f} s"
+        if bad:
+            detail = "; ".join(replies[v].message for v in bad)
+            text += f" (refused by vehicle(s) {bad}: {detail})"
+            view.record(EventLevel.WARNING, f"GCS: {text}")
+        out.pace_changes.append((decision.at_mission_time_s, decision.rate))
+        progress(text)
+
     try:
         step("arm", arm)
         step("takeoff", takeoff)
         step("prepare", prepare)
         step("start", start)
         step("fly", fly)
+        if fly_for_s is not None:
+            _check(session.command(ids, Command.hold(), timeout_s=3.0), "HOLD")
+            return out
         time.sleep(hold_after_s)
         if land:
             step(

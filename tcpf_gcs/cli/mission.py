@@ -1,0 +1,274 @@
+"""``tcpf-gcs mission run SCENARIO``: arm → takeoff → prepare → start → arrival → land.
+
+Before anything flies, the scenario's link schedule is checked against Assumption 3 for the
+(T, δ) its ``[network]`` claims (:func:`~tcpf_gcs.theory.assumption3.check_assumption3`,
+exact): a schedule that violates it is refused with the counterexample (a window with no
+δ-spanning tree, and the vehicles its best root cannot reach), exit status 1, unless
+``--force``; a forced mission is flown with a standing warning.
+
+Then :func:`~tcpf_gcs.gcs.mission.run_mission` flies it with every agent of the fleet
+(progress on the terminal); a watcher prints in-flight warnings (stale or lost telemetry, an
+agent gone, a coordination error above ``--warn-coord-ms`` or growing). ``--on-time`` chooses
+γ̇_d during the flight so that γ reaches t_f at mission time t_f
+(:class:`~tcpf_gcs.gcs.pacing.OnTimePacer`); ``--no-land`` leaves the fleet holding at the end
+points. Ctrl-C commands HOLD to every vehicle. Exit status: 0 every vehicle arrived, 1 the
+mission was refused or a step failed (named), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
+from tcpf_gcs.cli.gcs_common import (
+    BadInput,
+    add_fleet_options,
+    handle_errors,
+    open_session,
+    positive_seconds,
+    resolve_target,
+    wait_for_fleet,
+)
+from tcpf_gcs.gcs.fleet_status import FleetWatch, WatchSettings, build_rows
+from tcpf_gcs.gcs.fleet_view import FleetView
+from tcpf_gcs.gcs.mission import MissionError, MissionOutcome, run_mission
+from tcpf_gcs.gcs.pacing import OnTimePacer
+from tcpf_gcs.scenario import Scenario, load_scenario
+from tcpf_gcs.theory.assumption3 import Assumption3Result, check_assumption3
+from tcpf_gcs.wire import Command, EventLevel
+
+__all__ = ["assumption3_verdict", "register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Install ``mission run``."""
+    p = sub.add_parser("mission", help="fly a scenario's mission with the fleet")
+    msub = p.add_subparsers(dest="mission_command", metavar="ACTION", required=True)
+    r = msub.add_parser(
+        "run",
+        help="arm → takeoff → prepare → start → wait for arrival → land",
+        description=__doc__.split("\n\n", 1)[1],
+    )
+    r.add_argument("scenario_file", metavar="SCENARIO", help="scenario TOML file")
+    r.add_argument("--force", action="store_true", help="fly even if Assumption 3 fails for (T, δ)")
+    r.add_argument("--no-land", action="store_true", help="hold at the end points, do not land")
+    r.add_argument("--on-time", action="store_true", help="choose γ̇_d so that γ reaches t_f at t_f")
+    r.add_argument(
+        "--start-lead-s",
+        type=positive_seconds,
+        default=2.0,
+        metavar="S",
+        help="mission time 0 is announced this far ahead (default 2 s)",
+    )
+    r.add_argument(
+        "--takeoff-alt-m",
+        type=positive_seconds,
+        default=5.0,
+        metavar="M",
+        help="takeoff height above home before PREPARE (default 5 m)",
+    )
+    r.add_argument(
+        "--warn-coord-ms",
+        type=positive_seconds,
+        default=100.0,
+        metavar="MS",
+        help="warn in flight when the coordination error exceeds this (default 100 ms)",
+    )
+    add_fleet_options(r, vehicles=False, timeout_s=10.0, scenario=False)
+    r.set_defaults(handler=_run)
+
+
+def assumption3_verdict(scenario: Scenario) -> tuple[Assumption3Result | None, str]:
+    """Check Assumption 3 for the scenario's claimed (T, δ): ``(result, explanation)``.
+
+    ``result`` is None when the scenario claims no (T, δ) (nothing to check).
+    """
+    net = scenario.network
+    if net.T_s is None or net.delta_s is None:
+        return None, "the scenario claims no (T, δ) in [network]: Assumption 3 not checked"
+    res = check_assumption3(scenario.schedule, net.T_s, net.delta_s)
+    claim = f"T = {float(net.T_s):g} s, δ = {float(net.delta_s):g} s"
+    if res.holds:
+        return res, (
+            f"Assumption 3 holds for {claim} (largest δ for this T: {float(res.delta_star_s):g} s)"
+        )
+    text = f"Assumption 3 does NOT hold for {claim}"
+    w = res.counterexample
+    if res.first_failing_interval_s is not None:
+        a, b = res.first_failing_interval_s
+        text += f": every window [t, t + T] with t in ({float(a):g}, {float(b):g}) s"
+    if w is not None:
+        text += (
+            f" has no δ-spanning tree (the best root, vehicle {w.root}, cannot reach vehicle(s) "
+            f"{', '.join(map(str, w.unreachable))} along edges with ∫A ≥ δ; e.g. t = "
+            f"{float(w.window_start_s):g} s)"
+        )
+    text += f"; the largest δ for this T is {float(res.delta_star_s):g} s"
+    return res, text
+
+
+class _Watcher:
+    """Prints in-flight warnings from a thread (each again every ``repeat_s`` while it holds)."""
+
+    def __init__(
+        self,
+        view: FleetView,
+        session: Any,
+        ids: list[int],
+        watch: FleetWatch,
+        repeat_s: float,
+        say: Callable[..., None],
+    ) -> None:
+        self._say = say
+        self._events_seen = len(view.events)
+        self._view = view
+        self._session = session
+        self._ids = ids
+        self._watch = watch
+        self._repeat_s = repeat_s
+        self._stop = threading.Event()
+        self._shown: dict[tuple[str, int], float] = {}
+        self.warnings_printed = 0
+        self._thread = threading.Thread(target=self._loop, name="mission-watch", daemon=True)
+
+    def start(self) -> None:
+        if not self._thread.is_alive():
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.5):
+            now = self._view.now_s()
+            rows = build_rows(self._view.snapshot(), self._session.alive(), now, self._ids)
+            for w in self._watch.update(rows, now):
+                last = self._shown.get(w.key)
+                if last is None or now - last >= self._repeat_s:
+                    self._shown[w.key] = now
+                    self.warnings_printed += 1
+                    self._say(f"mission: WARNING: {w.text}", flush=True)
+            events = self._view.events[self._events_seen :]
+            self._events_seen += len(events)
+            for e in events:
+                if e.level >= EventLevel.WARNING:
+                    self._say(f"mission: {EventLevel(e.level).name}: {e.text}", flush=True)
+
+
+def _outcome_json(
+    scenario: Scenario, out: MissionOutcome | None, verdict: str, error: str
+) -> dict[str, Any]:
+    t_f = scenario.mission.t_f_s
+    arrivals = out.arrival_s if out is not None else {}
+    doc: dict[str, Any] = {
+        "fleet": scenario.mission.fleet,
+        "scenario": scenario.source,
+        "assumption3": verdict,
+        "t_f_s": t_f,
+        "t0_utc_ns": out.t0_utc_ns if out is not None else None,
+        "arrival_s": {str(v): t for v, t in sorted(arrivals.items())},
+        "pace_changes": out.pace_changes if out is not None else [],
+        "error": error or None,
+    }
+    if arrivals:
+        ts = list(arrivals.values())
+        doc["arrival_spread_s"] = max(ts) - min(ts)
+        doc["mean_arrival_minus_t_f_s"] = math.fsum(ts) / len(ts) - t_f
+    return doc
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario_file)
+        if not scenario.has_trajectories:
+            raise BadInput(f"{args.scenario_file}: every vehicle needs a trajectory to fly")
+    except Exception as exc:
+        return handle_errors(exc)
+    say = print if not args.json else (lambda *a, **k: print(*a, file=sys.stderr, **k))
+    result, verdict = assumption3_verdict(scenario)
+    refused = result is not None and not result.holds
+    say(f"mission: {verdict}", flush=True)
+    if refused and not args.force:
+        say("mission: refused (the schedule does not meet its claim); --force flies it anyway")
+        if args.json:
+            print(
+                json.dumps({**_outcome_json(scenario, None, verdict, "refused"), "refused": True})
+            )
+        return EXIT_FAIL
+    standing = [f"flying a schedule that violates its claim: {verdict}"] if refused else []
+    try:
+        target = resolve_target(args, scenario)
+        session = open_session(target, receive=("*/telemetry", "*/event", "mission/event"))
+    except Exception as exc:
+        return handle_errors(exc)
+    ids = list(scenario.vehicle_ids)
+    view = FleetView(session, time.monotonic)
+    watcher: _Watcher | None = None
+    out: MissionOutcome | None = None
+    error = ""
+    try:
+        alive = wait_for_fleet(session, ids, settle_s=args.timeout_s)
+        missing = sorted(set(ids) - alive)
+        if missing:
+            error = (
+                f"vehicle(s) {', '.join(map(str, missing))} of the scenario are not alive in "
+                f"fleet {target.fleet!r} (router {target.where})"
+            )
+            say(f"mission: error: {error}")
+            return EXIT_FAIL
+        for text in standing:
+            say(f"mission: WARNING: {text}", flush=True)
+        watch = FleetWatch(WatchSettings(coord_error_s=args.warn_coord_ms / 1000.0), standing)
+        watcher = _Watcher(view, session, ids, watch, repeat_s=5.0, say=say)
+        pacer = OnTimePacer(scenario.mission.t_f_s) if args.on_time else None
+
+        def progress(text: str) -> None:
+            say(f"mission: {text}", flush=True)
+            if text == "fly" and watcher is not None:
+                watcher.start()
+
+        out = run_mission(
+            session,
+            scenario,
+            view,
+            progress=progress,
+            start_lead_s=args.start_lead_s,
+            land=not args.no_land,
+            takeoff_alt_m=args.takeoff_alt_m,
+            pacer=pacer,
+        )
+    except MissionError as exc:
+        error = str(exc)
+        say(f"mission: failed: {exc}")
+    except KeyboardInterrupt:
+        say("mission: interrupted: commanding HOLD to every vehicle")
+        replies = session.command(ids, Command.hold(), timeout_s=2.0)
+        for v, r in sorted(replies.items()):
+            say(f"  vehicle {v}: {'OK' if r.ok else r.status.name} {r.message}")
+        return 130
+    finally:
+        if watcher is not None:
+            watcher.stop()
+        session.close()
+        view.close()
+    if args.json:
+        print(json.dumps(_outcome_json(scenario, out, verdict, error), indent=2))
+    elif out is not None:
+        t_f = scenario.mission.t_f_s
+        for v, t in sorted(out.arrival_s.items()):
+            print(f"  vehicle {v}: arrived at mission time {t:.3f} s ({t - t_f:+.3f} s vs t_f)")
+        ts = list(out.arrival_s.values())
+        print(
+            f"mission: arrival spread {(max(ts) - min(ts)) * 1000:.1f} ms, mean arrival "
+            f"{math.fsum(ts) / len(ts) - t_f:+.3f} s vs t_f = {t_f:g} s"
+        )
+    return EXIT_OK if out is not None and not error else EXIT_FAIL
