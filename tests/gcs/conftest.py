@@ -7,8 +7,11 @@ from pathlib import Path
 
 import pytest
 
+# tests/ is on sys.path (pytest inserts the directory of the rootless tests/conftest.py), so the
+# integration suite's helpers import the same way under `pytest` and `python -m pytest`.
+from integration.conftest import assert_all_down, launch
+
 from tcpf_gcs.fleet.launcher import FleetLauncher
-from tests.integration.conftest import assert_all_down, launch
 
 
 @pytest.fixture(scope="module")
