@@ -1052,6 +1052,11 @@ class FleetSession:
         alive = self.alive()
         if not set(ids) <= alive:
             alive = self.refresh_alive(min(timeout_s, 1.0))
+        if not set(ids) <= alive:
+            # Just after a client opens, the query can run before its link to the router is
+            # up and come back empty; the liveliness subscriber's history then catches up.
+            self.wait_alive(set(ids) - alive, min(timeout_s, 1.0))
+            alive = self.alive()
         results: dict[int, Reply] = {}
         pending: list[tuple[int, Any]] = []
         gs = self.ground_station_id

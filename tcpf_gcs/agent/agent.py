@@ -565,7 +565,9 @@ class Agent:
 
     def _reply(self, p: _PendingCommand, status: ReplyStatus, text: str) -> None:
         if not p.future.done():
-            p.future.set_result(Reply(status, p.command.code, f"vehicle {self.vehicle_id}: {text}"))
+            prefix = f"vehicle {self.vehicle_id}: "
+            message = text if text.startswith(prefix) else prefix + text
+            p.future.set_result(Reply(status, p.command.code, message))
 
     def _process_commands(self, st: VehicleState | None, mission_t: float) -> None:
         while self._commands:
