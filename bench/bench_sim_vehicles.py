@@ -278,7 +278,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--window", type=float, default=30.0, help="measurement window, s")
     ap.add_argument("--count", type=int, default=20, help="co-hosted vehicles")
+    ap.add_argument(
+        "--only-one-vehicle", action="store_true", help="measure the one-vehicle CPU only"
+    )
     args = ap.parse_args()
+    if args.only_one_vehicle:
+        for _ in range(3):
+            one = bench_one_vehicle(args.window)
+            print(
+                f"one vehicle hovering: {100 * one['cpu_fraction_of_core']:.2f} % of a core, "
+                f"missed {one['loop']['missed_deadlines']} ticks, load {os.getloadavg()[0]:.2f}"
+            )
+        return
     res: dict[str, object] = {
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": {

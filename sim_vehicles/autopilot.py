@@ -626,13 +626,15 @@ class Autopilot:
         p = self.params
         vel = est.velocity_ned_m_s
         # Velocity derivative (PX4 MPC_VELD_LP low-pass).
-        if self._prev_vel is not None:
+        pv = self._prev_vel
+        if pv is not None:
             fc = p["MPC_VELD_LP"]
             alpha = 1.0 if fc <= 0.0 else dt / (dt + 1.0 / (2.0 * math.pi * fc))
             vd = self._vel_dot
-            pv = self._prev_vel
-            for k in range(3):
-                vd[k] += alpha * ((vel[k] - pv[k]) / dt - vd[k])
+            inv = 1.0 / dt
+            vd[0] += alpha * ((vel[0] - pv[0]) * inv - vd[0])
+            vd[1] += alpha * ((vel[1] - pv[1]) * inv - vd[1])
+            vd[2] += alpha * ((vel[2] - pv[2]) * inv - vd[2])
         self._prev_vel = vel
 
         self._land_detector(now, vel)
@@ -680,7 +682,7 @@ class Autopilot:
         thr = self._pos_ctl.update(
             est.position_ned_m,
             vel,
-            (self._vel_dot[0], self._vel_dot[1], self._vel_dot[2]),
+            self._vel_dot,
             pos_sp,
             vel_sp,
             acc_sp,

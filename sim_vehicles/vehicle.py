@@ -52,6 +52,8 @@ __all__ = [
     "spawn_point_enu",
 ]
 
+_BATTERY_EVERY_STEPS = 4
+
 PX4_SITL_HOME = Geodetic(47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (Zurich), the origin used without a scenario."""
 
@@ -222,7 +224,8 @@ class SimVehicle:
         self._wind_offset = wind_time_offset_s
         self.battery = Battery(self.model)
         self._x: tuple[float, ...] = RigidBodyState().to_flat()
-        self._accel_ned: Vec3 = (0.0, 0.0, 0.0)
+        self._x_prev = self._x
+        self._inv_weight = 1.0 / (self.model.mass_kg * GRAVITY_M_S2)
         self._wind_ned: Vec3 = (0.0, 0.0, 0.0)
 
     @classmethod
@@ -294,18 +297,18 @@ class SimVehicle:
 
     def finish_step(self, new_state: tuple[float, ...]) -> None:
         """Accept the integrated state of the step prepared by :meth:`prepare_step`."""
-        x0 = self._x
-        dt = self.dt_s
-        self._accel_ned = (
-            (new_state[3] - x0[3]) / dt,
-            (new_state[4] - x0[4]) / dt,
-            (new_state[5] - x0[5]) / dt,
-        )
+        self._x_prev = self._x
         self._x = new_state if type(new_state) is tuple else tuple(new_state)
         self._k += 1
-        o1, o2, o3, o4 = new_state[13], new_state[14], new_state[15], new_state[16]
-        thrust = self._consts.thrust_coeff * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
-        self.battery.step(dt, thrust / (self.model.mass_kg * GRAVITY_M_S2), self.autopilot.armed)
+        if self._k % _BATTERY_EVERY_STEPS == 0:
+            # The battery integrates slowly: every few steps, over their duration.
+            o1, o2, o3, o4 = new_state[13], new_state[14], new_state[15], new_state[16]
+            thrust = self._consts.thrust_coeff * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+            self.battery.step(
+                self.dt_s * _BATTERY_EVERY_STEPS,
+                thrust * self._inv_weight,
+                self.autopilot.armed,
+            )
 
     def step(self) -> None:
         """Advance one fixed physics step (autopilot, wind, RK4, battery)."""
@@ -418,7 +421,7 @@ class SimVehicle:
             q_wxyz=quat_from_yaw(yaw_rad),
             rotor_speeds_rad_s=(w, w, w, w),
         ).to_flat()
-        self._accel_ned = (0.0, 0.0, 0.0)
+        self._x_prev = self._x
         self.autopilot.reset_hovering(
             self.time_s, self.estimate(), mode, true_hover_thrust=hover_thrust_fraction(self.model)
         )
@@ -429,7 +432,8 @@ class SimVehicle:
         """The IMU reading of the last step."""
         x = self._x
         q = (x[6], x[7], x[8], x[9])
-        a = self._accel_ned
+        x0, dt = self._x_prev, self.dt_s
+        a = ((x[3] - x0[3]) / dt, (x[4] - x0[4]) / dt, (x[5] - x0[5]) / dt)
         f = rotate_inverse(q, (a[0], a[1], a[2] - GRAVITY_M_S2))
         alt = self.ekf_origin.alt_m - x[2]
         pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
