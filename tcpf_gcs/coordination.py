@@ -100,6 +100,12 @@ def diam(x: ArrayLike) -> float:
 
 def alpha_bar(pd_dot: ArrayLike, e_pf: ArrayLike, epsilon_m_s: float) -> NDArray | float:
     """ᾱ = ṗ_dᵀ e_PF / (‖ṗ_d‖ + ε), over the last axis (one vehicle: shape (3,))."""
+    if len(pd_dot) == 3 and np.ndim(pd_dot) == 1:  # one vehicle: plain floats, 10× cheaper
+        v0, v1, v2 = (float(x) for x in pd_dot)
+        e0, e1, e2 = (float(x) for x in e_pf)
+        return (v0 * e0 + v1 * e1 + v2 * e2) / (
+            math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) + epsilon_m_s
+        )
     v = np.asarray(pd_dot, dtype=float)
     e = np.asarray(e_pf, dtype=float)
     out = np.sum(v * e, axis=-1) / (np.linalg.norm(v, axis=-1) + epsilon_m_s)

@@ -216,6 +216,8 @@ class Agent:
         self._offboard_retry_at = -math.inf
         self._link_ever_ok = False
         self._link_lost_at = -math.inf
+        self._link_up = False  # link_ok at the previous tick
+        self._link_down_since = -math.inf
         self._was_offboard = False
         self._last_setpoint: PositionTarget | AttitudeTarget | None = None
         self._last_sp_s = math.inf
@@ -275,6 +277,20 @@ class Agent:
         self.link.poll(now)
         st = self.link.state()
         link_ok = self.link.link_ok(now, self.config.link_timeout_s)
+        if link_ok != self._link_up and self._link_ever_ok:  # one event per loss, one per return
+            if link_ok:
+                self._event(
+                    EventLevel.WARNING,
+                    f"MAVLink link back after {now - self._link_down_since:.1f} s",
+                )
+            else:
+                self._link_down_since = now
+                self._event(
+                    EventLevel.WARNING,
+                    f"MAVLink link lost: nothing from the vehicle for "
+                    f"{self.config.link_timeout_s:g} s",
+                )
+        self._link_up = link_ok
         if link_ok:
             self._link_ever_ok = True
         elif self._link_ever_ok:
@@ -448,9 +464,7 @@ class Agent:
         else:
             e = (self._p_enu[0] - pd[0], self._p_enu[1] - pd[1], self._p_enu[2] - pd[2])
             self._e_pf = (float(e[0]), float(e[1]), float(e[2]))
-            self._alpha = alpha_bar(
-                ds.velocity_enu_m_s, np.array(e), self.scenario.mission.gains.epsilon_m_s
-            )
+            self._alpha = alpha_bar(ds.velocity_enu_m_s, e, self.scenario.mission.gains.epsilon_m_s)
         c.receive(self.emulator.deliver(mission_t))
         g_before, t_before = c.gamma, c.t_s
         c.advance(mission_t, self._alpha, self.emulator.stats)

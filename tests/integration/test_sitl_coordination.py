@@ -125,7 +125,7 @@ def test_only_active_edges_are_used(flight) -> None:
             if r["phase"] != "RUNNING" or prev_t is None or math.isnan(t):
                 prev_t = t if r["phase"] == "RUNNING" else None
                 continue
-            used = [int(x) for x in r["neighbours"].strip("{}").split(",") if x]
+            used = [int(x) for x in r["neighbours"].strip("{}").split(";") if x]
             # Every neighbour active somewhere in (prev_t, t]: the graph after prev_t and after
             # every switch before t.
             active = set(sched.graph_at(prev_t + 1e-9).neighbours(vid))
@@ -166,7 +166,7 @@ def test_dead_neighbour_is_dropped_as_stale(flight) -> None:
         late = [r for r in rows if float(r["t_mission_s"]) > KILL_AT_S + 1.0]
         assert late
         for r in late:
-            assert str(DEAD) not in r["neighbours"].strip("{}").split(",")
+            assert str(DEAD) not in r["neighbours"].strip("{}").split(";")
         used_before = [r for r in rows if 3.0 < float(r["t_mission_s"]) < KILL_AT_S]
         assert any(str(DEAD) in r["neighbours"] for r in used_before)
 
