@@ -279,10 +279,8 @@ class Agent:
         link_ok = self.link.link_ok(now, self.config.link_timeout_s)
         if link_ok != self._link_up and self._link_ever_ok:  # one event per loss, one per return
             if link_ok:
-                self._event(
-                    EventLevel.WARNING,
-                    f"MAVLink link back after {now - self._link_down_since:.1f} s",
-                )
+                silent_s = now - self._link_down_since + self.config.link_timeout_s
+                self._event(EventLevel.WARNING, f"MAVLink link back after {silent_s:.1f} s")
             else:
                 self._link_down_since = now
                 self._event(

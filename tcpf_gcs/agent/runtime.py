@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import statistics
 import threading
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from tcpf_gcs.agent.agent import Agent
@@ -108,6 +108,7 @@ class AgentHost:
         log_dir: Path | None = None,
     ) -> None:
         self.scenario = scenario
+        self.transport = transport
         self.clock = clock if clock is not None else SystemClock()
         self.period_s = 1.0 / scenario.agent.coord_rate_hz
         self.agents: dict[int, Agent] = {}
@@ -145,7 +146,21 @@ class AgentHost:
         return self.stats
 
     def close(self) -> None:
-        """Close every agent (logs, summaries) and its link."""
+        """Close every agent (logs, summaries) and its link.
+
+        Each summary also gets the drop counters of what the agent received: ``mavlink``, its
+        link's :class:`~tcpf_gcs.agent.mavlink_link.MavlinkCounters`, and ``transport``, the
+        :class:`~tcpf_gcs.zenoh_transport.TransportCounters` of the process's session (shared
+        by co-hosted agents), when the link and the transport keep them.
+        """
+        counters = getattr(self.transport, "counters", None)
+        transport = asdict(counters()) if callable(counters) else None
         for a in self.agents.values():
-            a.close({"loop": self.stats.summary()})
+            extra: dict[str, object] = {"loop": self.stats.summary()}
+            mavlink = getattr(a.link, "counters", None)
+            if hasattr(mavlink, "as_dict"):
+                extra["mavlink"] = mavlink.as_dict()
+            if transport is not None:
+                extra["transport"] = transport
+            a.close(extra)
             a.link.close()
