@@ -169,6 +169,7 @@ def bench_one_vehicle(window_s: float) -> dict[str, object]:
         "cpu_fraction_of_core": (c1 - c0) / (t1 - t0),
         "datagrams_per_s": datagrams / (t1 - t0),
         "process_wall_s": total_wall,
+        "load_avg_1m": os.getloadavg()[0],
         "loop": loop,
     }
 
@@ -188,6 +189,7 @@ def bench_cohosted(n: int, stepper: str, gcs: str, window_s: float) -> dict[str,
         "gcs_rates": gcs,
         "vehicles": n,
         "cpu_fraction_of_core": (c1 - c0) / (t1 - t0),
+        "load_avg_1m": os.getloadavg()[0],
         "loop": loop,
     }
 
@@ -281,6 +283,7 @@ def main() -> None:
     ap.add_argument(
         "--only-one-vehicle", action="store_true", help="measure the one-vehicle CPU only"
     )
+    ap.add_argument("--repeat", type=int, default=3, help="one-vehicle windows (median kept)")
     args = ap.parse_args()
     if args.only_one_vehicle:
         for _ in range(3):
@@ -300,7 +303,10 @@ def main() -> None:
     }
     res["costs"] = bench_costs()
     res["hover"] = bench_hover(60.0)
-    res["one_vehicle"] = bench_one_vehicle(args.window)
+    runs = [bench_one_vehicle(args.window) for _ in range(args.repeat)]
+    cpus = sorted(r["cpu_fraction_of_core"] for r in runs)
+    res["one_vehicle"] = runs[[r["cpu_fraction_of_core"] for r in runs].index(cpus[len(cpus) // 2])]
+    res["one_vehicle_runs"] = runs
     res["cohosted"] = [
         bench_cohosted(args.count, stepper, gcs, args.window)
         for stepper, gcs in (("scalar", "normal"), ("batched", "normal"), ("scalar", "sitl"))
@@ -339,8 +345,8 @@ def main() -> None:
             f"{windy['max_m']:.2f} / {windy['rms_m']:.2f} m",
         ),
         (
-            "one vehicle, real time, hovering: CPU of a core",
-            f"{100 * one['cpu_fraction_of_core']:.2f} %",
+            "one vehicle, real time, hovering: CPU of a core (median; min–max)",
+            f"{100 * cpus[len(cpus) // 2]:.2f} %; {100 * cpus[0]:.2f}–{100 * cpus[-1]:.2f}",
         ),
         (
             "one vehicle: missed deadlines / ticks",

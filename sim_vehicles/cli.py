@@ -18,6 +18,7 @@ Exit status 2 means a configuration error (message on stderr).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import signal
@@ -199,6 +200,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"signing={'on' if signing else 'off'}",
                 flush=True,
             )
+        # Everything built so far lives for the whole run: move it out of the collector's
+        # reach, so that full collections stay short (they caused >10 ms pauses).
+        gc.freeze()
         stats = host.run(lambda: stop["requested"])
     finally:
         for ep in endpoints:
