@@ -1,6 +1,7 @@
 """``tcpf-fleet``: launch a SITL fleet (simulated vehicles + agents + Zenoh), or take it down.
 
     tcpf-fleet up SCENARIO [--cohost] [--external URL ...] [--port-offset K] [--run-dir D]
+        [--signing-key-file KEY] [--zenoh-credentials-file F --zenoh-user U --zenoh-password-file P]
     tcpf-fleet down FLEET_OR_SCENARIO
 
 ``up`` runs in the foreground: it prints the fleet's state, reports any child that exits (by
@@ -52,6 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--run-dir", help="default out/runs/<fleet>-sitl-<time>")
     up.add_argument("--restart", action="store_true", help="restart children that exit")
     up.add_argument("--signing-key-file", type=Path)
+    up.add_argument(
+        "--zenoh-credentials-file",
+        type=Path,
+        help="the router admits only the user:password lines of this file",
+    )
+    up.add_argument("--zenoh-user", help="the agents' Zenoh user (with --zenoh-password-file)")
+    up.add_argument("--zenoh-password-file", type=Path, help="file holding that user's password")
     up.add_argument("--state-dir", type=Path, default=STATE_DIR)
     down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
@@ -72,6 +80,9 @@ def _up(args: argparse.Namespace) -> int:
             cohost_sims=args.cohost_sims,
             external=tuple(args.external or ()),
             signing_key_file=args.signing_key_file,
+            zenoh_credentials_file=args.zenoh_credentials_file,
+            zenoh_user=args.zenoh_user,
+            zenoh_password_file=args.zenoh_password_file,
             restart=args.restart,
         )
         fleet = load_scenario(args.scenario).mission.fleet

@@ -6,6 +6,8 @@
    port is a clear error naming it);
 2. the launcher's own process hosts the fleet's embedded Zenoh router (loopback only,
    multicast off) — the rendezvous every agent and every ``tcpf-gcs`` joins as a client;
+   with ``zenoh_credentials_file`` it admits only sessions with a user/password of that file
+   (the agents get ``zenoh_user``/``zenoh_password_file``);
 3. one ``tcpf-sim-vehicle`` process per vehicle (or one co-hosting all, ``cohost``), unless
    ``external`` MAVLink URLs point the agents at vehicles already running (PX4 SITL, real);
 4. one ``tcpf-agent`` process per vehicle (or one co-hosting all);
@@ -61,6 +63,13 @@ class FleetOptions:
     simulators are started and the agents attach to these."""
     signing_key_file: Path | None = None
     """MAVLink 2 signing key shared by the vehicles and their agents."""
+    zenoh_credentials_file: Path | None = None
+    """Zenoh user/password authentication: the router accepts only the ``user:password`` lines
+    of this file (Zenoh's ``usrpwd/dictionary_file``); needs ``zenoh_user``."""
+    zenoh_user: str | None = None
+    """Zenoh user of the agents (with ``zenoh_password_file``)."""
+    zenoh_password_file: Path | None = None
+    """File holding the agents' Zenoh password."""
     restart: bool = False
     """Restart a child that exits while the fleet is up."""
     ready_timeout_s: float = 30.0
@@ -112,6 +121,11 @@ class FleetLauncher:
                 f"--external needs {self.scenario.n} MAVLink URLs (one per vehicle), got "
                 f"{len(self.options.external)}"
             )
+        o = self.options
+        if (o.zenoh_user is None) != (o.zenoh_password_file is None):
+            raise FleetError("zenoh_user and zenoh_password_file go together")
+        if o.zenoh_credentials_file is not None and o.zenoh_user is None:
+            raise FleetError("a router that requires credentials needs the agents' zenoh_user")
         self.plan = PortPlan(offset=self.options.port_offset)
         self.supervisor = Supervisor(self.run_dir / "processes", env={"OPENBLAS_NUM_THREADS": "1"})
         self.session = None
@@ -143,7 +157,9 @@ class FleetLauncher:
         from tcpf_gcs.wire import Telemetry
         from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
 
-        settings = ZenohSettings.loopback_router(self.plan.zenoh(0))
+        settings = ZenohSettings.loopback_router(
+            self.plan.zenoh(0), credentials_file=self.options.zenoh_credentials_file
+        )
         self.session = FleetSession(self.fleet, settings, clock=self.clock.monotonic)
         self.session.on(Telemetry, self._on_telemetry)
         self.session.on_join(lambda v: self._set_alive(v, True))
@@ -213,6 +229,9 @@ class FleetLauncher:
         py = self.options.python
         ids = list(self.scenario.vehicle_ids)
         logs = ["--log-dir", str(self.run_dir / "vehicles")]
+        if self.options.zenoh_user is not None:
+            logs += ["--zenoh-user", self.options.zenoh_user]
+            logs += ["--zenoh-password-file", str(self.options.zenoh_password_file)]
         ext = list(self.options.external)
         started = []
         if self.options.cohost:
