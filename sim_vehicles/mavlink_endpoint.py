@@ -46,7 +46,6 @@ import socket
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -58,6 +57,7 @@ from sim_vehicles.vehicle import SimVehicle, TelemetryView
 from tcpf_gcs.frames import Geodetic
 from tcpf_gcs.ports import PortInUseError, VehiclePorts
 from tcpf_gcs.setpoints import AttitudeMask, AttitudeTarget, PositionTarget
+from tcpf_gcs.signing_keys import load_signing_key, parse_signing_key
 
 if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - guards the import above
     raise ImportError("pymavlink's v20 dialect is not MAVLink 2; check the installation")
@@ -178,34 +178,6 @@ _NAN = float("nan")
 
 
 # --------------------------------------------------------------------------- signing
-
-
-def parse_signing_key(text: str) -> bytes:
-    """A 32-byte signing key from 64 hexadecimal digits (whitespace ignored)."""
-    hexdigits = "".join(text.split())
-    try:
-        key = bytes.fromhex(hexdigits)
-    except ValueError:
-        raise ValueError(
-            "a MAVLink signing key is 64 hexadecimal digits (32 bytes); "
-            f"got {len(hexdigits)} characters that are not all hex"
-        ) from None
-    if len(key) != 32:
-        raise ValueError(f"a MAVLink signing key is 32 bytes (64 hex digits), got {len(key)} bytes")
-    return key
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a key file holding 64 hexadecimal digits (see :func:`parse_signing_key`)."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="ascii")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"cannot read signing key file {p}: {exc}") from exc
-    try:
-        return parse_signing_key(text)
-    except ValueError as exc:
-        raise ValueError(f"{p}: {exc}") from None
 
 
 @dataclass(frozen=True)

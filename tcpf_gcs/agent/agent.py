@@ -87,8 +87,9 @@ _SUMMARY_EVERY = 200
 _SETPOINT_GAP_S = 0.5
 """A pause of the agent's setpoint stream longer than this is a stall of ours."""
 
-_MAX_PREDICTION_S = 0.1
-"""Longest forward prediction of a telemetry position (older samples: the link is stale)."""
+_MAX_PREDICTION_S = 0.25
+"""Oldest telemetry position the agent predicts forward; older, the position is unknown (no ᾱ
+feedback, no e_PF), long before the link counts as lost."""
 
 _FLYING = (Phase.PREPARING, Phase.READY, Phase.RUNNING, Phase.ARRIVED)
 _HANDOVER = {
@@ -209,6 +210,8 @@ class Agent:
         )
         self._rejoining = False
         self._airborne_at_boot: bool | None = None  # only an agent started mid-flight rejoins
+        self._suspended = False
+        self._reengage_at = math.inf
         self._tick = 0
         self._t_start = clock.monotonic()
         self._stream_since: float | None = None
@@ -318,10 +321,19 @@ class Agent:
         if self.coordinator is not None and self.phase in (Phase.RUNNING, Phase.ARRIVED):
             # Fresh mission time: γ is published for the instant it is computed for.
             mission_t = self.mission_time()  # (also the time logged for this tick)
-            self._coordinate(mission_t)
+            if not link_ok:
+                self._suspend(mission_t)
+            elif self._suspended and not math.isnan(self._p_enu[0]):
+                self._resume(now, mission_t)
+            if not self._suspended:
+                self._coordinate(mission_t)
         if self.phase == Phase.PREPARING:
             self._prepare(st, now)
-        if self.phase in _FLYING and self._tick % self.config.control_every == 0:
+        if (
+            self.phase in _FLYING
+            and not self._suspended
+            and self._tick % self.config.control_every == 0
+        ):
             self._send_setpoint(st, now)
         if self._tick % self.config.telemetry_every == 0:
             self._publish_telemetry(st, link_ok, mission_t)
@@ -338,7 +350,10 @@ class Agent:
             self._p_enu = self._v_enu = self._p_ned = (math.nan, math.nan, math.nan)
             return
         age = now - st.position_time_s
-        age = min(max(age, 0.0), _MAX_PREDICTION_S) if age == age else 0.0
+        if age > _MAX_PREDICTION_S:  # too old to stand for where the vehicle is now
+            self._p_enu = self._v_enu = self._p_ned = (math.nan, math.nan, math.nan)
+            return
+        age = max(age, 0.0) if age == age else 0.0
         p, v = st.position_ned_m, st.velocity_ned_m_s
         self._p_ned = (p[0] + v[0] * age, p[1] + v[1] * age, p[2] + v[2] * age)
         self._p_enu = self.frames.point_to_enu(self._p_ned)
@@ -386,10 +401,7 @@ class Agent:
                 latest[j] = (t_j, g, gd)
         g_nb = statistics.fmean(g + gd * (t_now - t_j) for t_j, g, gd in latest.values())
         gd_nb = statistics.fmean(gd for _t, _g, gd in latest.values())
-        lo, hi = max(0.0, g_nb - 5.0), min(self.t_f_s, g_nb + 2.0)
-        grid = np.linspace(lo, hi, max(2, int((hi - lo) / 0.01) + 1))
-        d = np.linalg.norm(self.trajectory.position(grid) - np.array(self._p_enu), axis=1)
-        g_me = float(grid[int(np.argmin(d))])
+        g_me, dist = self._nearest_gamma(g_nb)
         self.t0_ns = t0
         sc = self.scenario
         self.coordinator = Coordinator(
@@ -411,8 +423,64 @@ class Agent:
         self._event(
             EventLevel.WARNING,
             f"rejoined the mission at mission time {t_now:.2f} s with γ = {g_me:.2f} s "
-            f"(neighbours' γ {g_nb:.2f} s), {float(d.min()):.2f} m from the trajectory",
+            f"(neighbours' γ {g_nb:.2f} s), {dist:.2f} m from the trajectory",
         )
+
+    def _suspend(self, mission_t: float) -> None:
+        """The vehicle is unreachable: stop integrating and sharing γ (neighbours then drop
+        this vehicle as stale instead of waiting for a γ that no vehicle follows)."""
+        if not self._suspended:
+            self._suspended = True
+            self._event(
+                EventLevel.WARNING,
+                f"coordination suspended at mission time {mission_t:.2f} s: vehicle unreachable",
+            )
+
+    def _resume(self, now: float, mission_t: float) -> None:
+        """The vehicle is back: take γ up from where it is (like a rejoin), γ̇ from the
+        neighbours, so that the first setpoint after the outage is at the vehicle."""
+        c = self.coordinator
+        assert c is not None
+        fresh = [s for s in c.latest.values() if mission_t - s.sent_mission_s <= 2.0]
+        if fresh:
+            g_nb = statistics.fmean(
+                s.gamma + s.gamma_dot * (mission_t - s.sent_mission_s) for s in fresh
+            )
+            gd_nb = statistics.fmean(s.gamma_dot for s in fresh)
+        else:
+            g_nb, gd_nb = c.gamma, self.pace.rate(mission_t)
+        g_me, dist = self._nearest_gamma(g_nb)
+        c.gamma, c.gamma_dot, c.gamma_ddot, c.t_s = g_me, min(1.5, max(0.5, gd_nb)), 0.0, mission_t
+        self._suspended = False
+        self._reengage_at = now  # ask for OFFBOARD again: the vehicle is in its failsafe hold
+        self._event(
+            EventLevel.WARNING,
+            f"coordination resumed at mission time {mission_t:.2f} s with γ = {g_me:.2f} s "
+            f"(neighbours' γ {g_nb:.2f} s), {dist:.2f} m from the trajectory",
+        )
+
+    def _nearest_gamma(self, around: float) -> tuple[float, float]:
+        """The γ in [around − 5 s, around + 2 s] whose p_d(γ) is nearest the vehicle."""
+        lo, hi = max(0.0, around - 5.0), min(self.t_f_s, around + 2.0)
+        lo = min(lo, hi)
+        grid = np.linspace(lo, hi, max(2, int((hi - lo) / 0.01) + 1))
+        d = np.linalg.norm(self.trajectory.position(grid) - np.array(self._p_enu), axis=1)
+        k = int(np.argmin(d))
+        return float(grid[k]), float(d[k])
+
+    def _request_offboard(self, now: float, *, after_warmup: bool = True) -> bool:
+        """Ask the autopilot for OFFBOARD unless a request is in flight or was made < 1 s ago
+        (or, with ``after_warmup``, setpoints have streamed for less than the warm-up)."""
+        t = self._offboard_ticket
+        if (t is not None and not t.done) or now < self._offboard_retry_at:
+            return False
+        if after_warmup and (
+            self._stream_since is None or now - self._stream_since < self.config.offboard_warmup_s
+        ):
+            return False
+        self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
+        self._offboard_retry_at = now + 1.0
+        return True
 
     def _rejoin_offboard(self, st: VehicleState | None, now: float) -> None:
         """After a rejoin: stream for the warm-up, then ask for OFFBOARD (once engaged, done)."""
@@ -422,13 +490,7 @@ class Agent:
             self._rejoining = False
             self._was_offboard = True
             return
-        t = self._offboard_ticket
-        warm = self._stream_since is not None and now - self._stream_since >= (
-            self.config.offboard_warmup_s
-        )
-        if warm and (t is None or t.done) and now >= self._offboard_retry_at:
-            self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
-            self._offboard_retry_at = now + 1.0
+        self._request_offboard(now)
 
     # ------------------------------------------------------------------ coordination
 
@@ -501,6 +563,7 @@ class Agent:
                 c.gamma_dot,
                 c.gamma_ddot,
                 self.yaw_rad,
+                max_accel_m_s2=self.config.gains.max_accel_m_s2,
             )
             if self.config.controller == "rates" and st is not None:
                 hover = self.link.hover_thrust()
@@ -527,14 +590,7 @@ class Agent:
         if st is None or self.frames is None:
             return
         if not st.in_offboard:
-            t = self._offboard_ticket
-            if (
-                (t is None or t.done)
-                and now - self._stream_since >= self.config.offboard_warmup_s
-                and now >= self._offboard_retry_at
-            ):
-                self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
-                self._offboard_retry_at = now + 1.0
+            self._request_offboard(now)
             return
         d = math.dist(self._p_enu, self.start_enu_m) if not math.isnan(self._p_enu[0]) else math.inf
         speed = math.hypot(*self._v_enu) if not math.isnan(self._v_enu[0]) else math.inf
@@ -549,6 +605,13 @@ class Agent:
         if self.phase not in _FLYING or self.phase == Phase.PREPARING:
             self._was_offboard = st.in_offboard
             return
+        # Back from an outage: the vehicle holds in its failsafe, and its last HEARTBEAT (1 Hz)
+        # may still say OFFBOARD; ask again as soon as a fresh setpoint has gone out.
+        if self._reengage_at <= self._last_sp_s < math.inf and self._request_offboard(
+            now, after_warmup=False
+        ):
+            self._reengage_at = math.inf
+            self._event(EventLevel.WARNING, "back from the outage: re-engaging OFFBOARD")
         if st.in_offboard:
             self._was_offboard = True
             return
@@ -556,10 +619,7 @@ class Agent:
         if now - self._link_lost_at <= 5.0 or now - self._sp_gap_at <= 5.0 or stalled:
             # Offboard-loss failsafe after a link loss or a stall of our own setpoint stream:
             # ask for OFFBOARD again (we are streaming).
-            t = self._offboard_ticket
-            if (t is None or t.done) and now >= self._offboard_retry_at:
-                self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
-                self._offboard_retry_at = now + 1.0
+            if self._request_offboard(now, after_warmup=False):
                 self._event(
                     EventLevel.WARNING,
                     "offboard failsafe after a setpoint gap or a link loss: re-engaging OFFBOARD",

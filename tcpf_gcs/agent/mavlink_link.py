@@ -84,6 +84,7 @@ from tcpf_gcs.clock import Clock, SystemClock
 from tcpf_gcs.frames import FrameMap, Geodetic
 from tcpf_gcs.ports import PortInUseError, VehiclePorts
 from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_gcs.signing_keys import load_signing_key, parse_signing_key
 
 if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - guards the import above
     raise ImportError("pymavlink's v20 dialect is not MAVLink 2; check the installation")
@@ -433,34 +434,6 @@ def offboard_url(ports: VehiclePorts, host: str = _LOOPBACK) -> str:
     return f"udpin://{host}:{ports.offboard_remote}"
 
 
-def parse_signing_key(text: str) -> bytes:
-    """A 32-byte MAVLink signing key from 64 hexadecimal digits (whitespace ignored)."""
-    digits = "".join(text.split())
-    try:
-        key = bytes.fromhex(digits)
-    except ValueError:
-        raise ValueError(
-            "a MAVLink signing key is 64 hexadecimal digits (32 bytes); "
-            f"got {len(digits)} characters that are not all hex"
-        ) from None
-    if len(key) != 32:
-        raise ValueError(f"a MAVLink signing key is 32 bytes (64 hex digits), got {len(key)} bytes")
-    return key
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a key file holding 64 hexadecimal digits (the sim's ``--signing-key-file``)."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="ascii")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"cannot read signing key file {p}: {exc}") from exc
-    try:
-        return parse_signing_key(text)
-    except ValueError as exc:
-        raise ValueError(f"{p}: {exc}") from None
-
-
 def _signing_timestamp(wall_ns: int) -> int:
     """MAVLink signing time: 10 µs units since 2015-01-01 00:00 UTC."""
     return max(0, (wall_ns - _SIGNING_EPOCH_UNIX_S * 1_000_000_000) // 10_000)
@@ -573,6 +546,9 @@ class MavlinkCounters:
     """Frames with a message id outside the common dialect."""
     foreign_system: int = 0
     """Valid frames of another system (or echoes of this link's own component)."""
+    other_address: int = 0
+    """Valid vehicle frames from another address while the vehicle's address was live
+    (accepted as telemetry; replies keep going to the live address)."""
     unsigned_rejected: int = 0
     """Unsigned frames refused because signing is on."""
     bad_signature: int = 0
@@ -1224,9 +1200,14 @@ class MavlinkLink(VehicleLink):
             c.unknown_message += 1
             return None
         c.rx_frames += 1
-        if self.url.mode == "udpin" and self._remote != addr:
-            self._remote = addr
         last = self._last_rx_s
+        if self.url.mode == "udpin" and self._remote != addr:
+            # Follow the vehicle to a new address only once the current one has gone silent:
+            # a stray (unsigned) frame with the vehicle's id must not redirect our setpoints.
+            if self._remote is None or last is None or now_s - last > self.settings.link_timeout_s:
+                self._remote = addr
+            else:
+                c.other_address += 1
         if last is not None and now_s - last > self.settings.link_timeout_s and self.identified:
             c.reconnects += 1
             log.info("vehicle %d: telemetry back after %.1f s", self.vehicle_id, now_s - last)

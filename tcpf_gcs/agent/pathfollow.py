@@ -57,7 +57,8 @@ class PathFollowingGains:
     max_tilt_deg: float = 35.0
     """Largest tilt of the commanded thrust from vertical, degrees."""
     max_accel_m_s2: float = 8.0
-    """Largest horizontal commanded acceleration, m/s²."""
+    """Largest acceleration: the horizontal command of the rates controller and the norm of the
+    acceleration feed-forward of both controllers, m/s²."""
     max_rate_rad_s: float = 3.0
     """Largest commanded body rate on each axis, rad/s."""
 
@@ -92,10 +93,13 @@ def reference_from_trajectory(
     gamma_dot: float,
     gamma_ddot: float,
     yaw_rad: float,
+    max_accel_m_s2: float = math.inf,
 ) -> Reference:
     """The reference of a trajectory sampled at γ, with v_d = ṗ_d γ̇, a_d = p̈_d γ̇² + ṗ_d γ̈.
 
     ``pd_dot_ned``/``pd_ddot_ned`` are the derivatives of p_d with respect to its own time t_d.
+    The acceleration feed-forward is limited to ``max_accel_m_s2`` in norm: a transient of γ̈
+    (a neighbour reappearing, a pace step) must not command what no quadrotor can fly.
     """
     v = (pd_dot_ned[0] * gamma_dot, pd_dot_ned[1] * gamma_dot, pd_dot_ned[2] * gamma_dot)
     g2 = gamma_dot * gamma_dot
@@ -104,6 +108,10 @@ def reference_from_trajectory(
         pd_ddot_ned[1] * g2 + pd_dot_ned[1] * gamma_ddot,
         pd_ddot_ned[2] * g2 + pd_dot_ned[2] * gamma_ddot,
     )
+    norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    if norm > max_accel_m_s2:
+        k = max_accel_m_s2 / norm
+        a = (a[0] * k, a[1] * k, a[2] * k)
     return Reference(p_d_ned_m, v, a, yaw_rad)
 
 

@@ -9,8 +9,9 @@ same functions are what ``bench/bench_faults.py`` measures):
     it (the launcher's own session is the fleet's router, not a GCS). At mission time
     ``KILL_VEHICLE_AT_S`` (6 s) the simulator process of vehicle 4 is killed (SIGKILL); at
     ``KILL_GCS_AT_S`` (9 s) the GCS process is killed (SIGKILL) and a new GCS, ``tcpf-gcs
-    monitor --json``, is started; once every γ reached t_f a last ``tcpf-gcs status --json``
-    is taken and the fleet comes down.
+    monitor --json``, is started; once every γ but the dead vehicle's (its agent suspends
+    coordination while its link is lost) reached t_f a last ``tcpf-gcs status --json`` is
+    taken and the fleet comes down.
 :func:`fly_link_loss`
     The test starts the five simulators itself, into the launcher's supervisor, and points the
     agent of vehicle 2 (``FleetOptions(external=...)``) at the test's UDP relay
@@ -175,12 +176,14 @@ def _until_mission_s(t0_ns: int, mission_s: float) -> None:
     _wait(lambda: time.time_ns() >= t0_ns + mission_s * 1e9, 40, f"mission time {mission_s} s")
 
 
-def _until_arrived(L: FleetLauncher, view: FleetView) -> None:
+def _until_arrived(L: FleetLauncher, view: FleetView, lost: tuple[int, ...] = ()) -> None:
+    """Every vehicle but the ``lost`` ones (whose agents suspend γ) at γ ≥ t_f."""
     t_f = L.scenario.mission.t_f_s
     _wait(
         lambda: all(
             v in (snap := view.snapshot()) and snap[v].telemetry.gamma >= t_f
             for v in L.scenario.vehicle_ids
+            if v not in lost
         ),
         60,
         "every γ at t_f",
@@ -237,7 +240,7 @@ def fly_vehicle_and_gcs_faults(run_dir: Path) -> GcsFaultFlight:
         reader = threading.Thread(target=_read_json_lines, args=(monitor, f.monitor))
         reader.start()
 
-        _until_arrived(L, view)
+        _until_arrived(L, view, lost=(DEAD_VEHICLE,))
         f.marks_ns["arrived"] = time.time_ns()
         monitor.wait(30)
         f.marks_ns["status_start"] = time.time_ns()
@@ -509,11 +512,6 @@ def test_the_others_keep_coordinating_and_arrive_together(gcs_flight: GcsFaultFl
         assert any(r["neighbours"] != "{}" for r in late)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="gap: an agent whose vehicle is gone keeps integrating and sharing γ (ᾱ = 0), so "
-    "its neighbours never see it stale and keep using it (issue 7 item 3 asks for a drop)",
-)
 def test_peers_drop_the_killed_vehicle_as_stale(gcs_flight: GcsFaultFlight) -> None:
     f = gcs_flight
     listeners = [v for v in _ids(f) if str(DEAD_VEHICLE) in f.summary(v)["links"]]
@@ -532,23 +530,34 @@ def test_the_mission_goes_on_without_its_gcs(gcs_flight: GcsFaultFlight) -> None
     assert f.gcs_returncode == -signal.SIGKILL
     assert "mission: fly" in f.gcs_log.splitlines()
     t_f = T_F_S
+    others = [v for v in _ids(f) if v != DEAD_VEHICLE]
     for v in _ids(f):
         rows = f.rows_between(v, f.at("kill_gcs"))
         assert {r["phase"] for r in rows} <= {"RUNNING", "ARRIVED"}, v
-        assert float(rows[-1]["gamma"]) >= t_f
-    others = [v for v in _ids(f) if v != DEAD_VEHICLE]
+    for v in others:
+        assert float(f.rows_between(v, f.at("kill_gcs"))[-1]["gamma"]) >= t_f
     assert all(f.summary(v)["arrival_mission_s"] is not None for v in others)
+    # The agent of the dead vehicle suspended coordination when its link was lost: its γ is
+    # frozen short of t_f and it never arrives.
+    frozen = {r["gamma"] for r in f.rows_between(DEAD_VEHICLE, f.at("kill_gcs"))}
+    assert len(frozen) == 1 and float(frozen.pop()) < t_f
+    assert f.summary(DEAD_VEHICLE)["arrival_mission_s"] is None
 
 
 def test_a_new_gcs_sees_every_vehicle_with_its_gamma(gcs_flight: GcsFaultFlight) -> None:
     f = gcs_flight
     full = _full_refreshes(f)
     assert full, f.monitor[:2]
-    assert all(v["phase"] == "RUNNING" and v["gamma"] > KILL_GCS_AT_S for v in full[0]["vehicles"])
+    first = {v["vehicle_id"]: v for v in full[0]["vehicles"]}
+    assert all(v["phase"] == "RUNNING" for v in first.values())
+    assert all(v["gamma"] > KILL_GCS_AT_S for i, v in first.items() if i != DEAD_VEHICLE)
+    # The dead vehicle's γ stopped about when its link was declared lost (1 s after the kill).
+    assert KILL_VEHICLE_AT_S < first[DEAD_VEHICLE]["gamma"] < KILL_GCS_AT_S
     assert f.status_returncode == 0, f.status
     t_f = T_F_S
     final = {v["vehicle_id"]: v for v in f.status["vehicles"]}
     assert sorted(final) == _ids(f)
+    assert final.pop(DEAD_VEHICLE)["gamma"] == first[DEAD_VEHICLE]["gamma"]
     assert all(r["phase"] == "ARRIVED" and r["gamma"] >= t_f for r in final.values()), final
 
 
