@@ -151,6 +151,8 @@ class LockstepHarness:
         self.steps_per_tick = round(ratio)
         self.dt = 1.0 / physics_hz
         self.vehicles: dict[int, SimVehicle] = {}
+        self.links: dict[int, DirectLink] = {}
+        """Each agent's link to its vehicle (cut one with ``links[v].connected = False``)."""
         self.agents: dict[int, Agent] = {}
         origin = scenario.mission.origin.geodetic
         for vid in scenario.vehicle_ids:
@@ -165,7 +167,8 @@ class LockstepHarness:
             v.reset_hovering(ned, yaw_rad=math.radians(cfg.yaw_deg), mode=FlightMode.AUTO_LOITER)
             self.vehicles[vid] = v
             log = FlightLog(run_dir / "vehicles" / str(vid)) if run_dir is not None else None
-            self.agents[vid] = Agent(scenario, vid, DirectLink(v), self.bus, self.clock, log=log)
+            self.links[vid] = DirectLink(v)
+            self.agents[vid] = Agent(scenario, vid, self.links[vid], self.bus, self.clock, log=log)
         self._k = 0
 
     def step_round(self) -> None:
@@ -218,6 +221,7 @@ def run_lockstep(
     start_lead_s: float = 0.5,
     margin_s: float = 2.0,
     max_mission_s: float | None = None,
+    on_round: Callable[[LockstepHarness], None] | None = None,
 ) -> LockstepResult:
     """Fly ``scenario`` in the lockstep harness and (optionally) write a run directory.
 
@@ -231,6 +235,9 @@ def run_lockstep(
         Keep flying this long after the last arrival.
     max_mission_s
         Stop at this mission time even if some vehicle has not arrived (default 1.5·t_f).
+    on_round
+        Called with the harness after every round once the mission is started: fault runs
+        cut links (:attr:`LockstepHarness.links`) or change vehicles there.
     """
     t_wall = time.perf_counter()
     out = Path(run_dir) if run_dir is not None else None
@@ -259,6 +266,8 @@ def run_lockstep(
         agents = h.agents.values()
 
         def finished() -> bool:
+            if on_round is not None:
+                on_round(h)
             mt = next(iter(agents)).mission_time()
             if mt >= limit:
                 return True

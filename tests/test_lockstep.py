@@ -93,3 +93,57 @@ def test_lockstep_is_deterministic(tmp_path: Path) -> None:
         fa = (tmp_path / "a" / "vehicles" / str(vid) / "flight.csv").read_bytes()
         fb = (tmp_path / "b" / "vehicles" / str(vid) / "flight.csv").read_bytes()
         assert fa == fb
+
+
+CUT_VEHICLE = 2
+CUT_FROM_S, CUT_UNTIL_S = 5.0, 7.0
+
+
+class _CutLink:
+    """Cut vehicle 2's link between mission times 5 s and 7 s; record its vehicle's modes."""
+
+    def __init__(self) -> None:
+        self.modes: list[tuple[float, str]] = []
+
+    def __call__(self, h) -> None:
+        t = h.agents[1].mission_time()
+        h.links[CUT_VEHICLE].connected = not (CUT_FROM_S <= t < CUT_UNTIL_S)
+        self.modes.append((t, h.vehicles[CUT_VEHICLE].telemetry_view().flight_mode.name))
+
+
+@pytest.fixture(scope="module")
+def cut_run(tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("lockstep") / "cut"
+    cut = _CutLink()
+    return run_lockstep(PAPER, out, on_round=cut), out, cut.modes
+
+
+def test_a_cut_link_suspends_and_resumes_coordination(cut_run) -> None:
+    result, out, modes = cut_run
+    texts = [e[4] for e in result.events if e[1] == CUT_VEHICLE]
+    order = ["MAVLink link lost", "coordination suspended", "MAVLink link back"]
+    at = [next(i for i, t in enumerate(texts) if s in t) for s in order]
+    assert at == sorted(at), texts
+    # OFFBOARD asked for once, after the link is back (its failsafe held the vehicle).
+    reengaged = [i for i, t in enumerate(texts) if "re-engaging OFFBOARD" in t]
+    assert len(reengaged) == 1 and reengaged[0] > at[-1], texts
+    assert any("coordination resumed" in t for t in texts[at[-1] :]), texts
+    d = _flight(out, CUT_VEHICLE)
+    # The vehicle's offboard-loss failsafe held it during the cut; OFFBOARD again after it.
+    assert {m for t, m in modes if CUT_FROM_S + 1.5 < t < CUT_UNTIL_S} == {"AUTO_LOITER"}
+    assert {m for t, m in modes if t > CUT_UNTIL_S + 0.5} == {"OFFBOARD"}
+    lost = d[d["link_ok"] == 0]
+    # Lost one link timeout (1 s) after the cut, back within a tick of the restore.
+    assert CUT_FROM_S + 0.9 <= lost["t_mission_s"].min() <= CUT_FROM_S + 1.1
+    assert CUT_UNTIL_S - 0.1 <= lost["t_mission_s"].max() <= CUT_UNTIL_S + 0.1
+    # While suspended γ is frozen and nothing of it is exchanged.
+    assert np.ptp(lost["gamma"]) == 0.0
+    for j in PAPER.vehicle_ids:
+        if j == CUT_VEHICLE:
+            continue
+        dj = _flight(out, j)
+        mid = dj[(dj["t_mission_s"] > CUT_FROM_S + 1.5) & (dj["t_mission_s"] < CUT_UNTIL_S)]
+        assert all(str(CUT_VEHICLE) not in r.strip("{}").split(";") for r in mid["neighbours"])
+    # Once back, the fleet re-synchronises and arrives together.
+    assert all(t is not None for t in result.arrival_mission_s.values())
+    assert result.arrival_spread_s <= 0.1

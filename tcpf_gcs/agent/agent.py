@@ -217,6 +217,7 @@ class Agent:
         self._stream_since: float | None = None
         self._offboard_ticket: CommandTicket | None = None
         self._offboard_retry_at = -math.inf
+        self._offboard_asked_s = -math.inf  # when OFFBOARD was last asked for
         self._link_ever_ok = False
         self._link_lost_at = -math.inf
         self._link_up = False  # link_ok at the previous tick
@@ -480,6 +481,7 @@ class Agent:
             return False
         self._offboard_ticket = self.link.submit(VehicleCommand.OFFBOARD)
         self._offboard_retry_at = now + 1.0
+        self._offboard_asked_s = now
         return True
 
     def _rejoin_offboard(self, st: VehicleState | None, now: float) -> None:
@@ -606,12 +608,21 @@ class Agent:
             self._was_offboard = st.in_offboard
             return
         # Back from an outage: the vehicle holds in its failsafe, and its last HEARTBEAT (1 Hz)
-        # may still say OFFBOARD; ask again as soon as a fresh setpoint has gone out.
-        if self._reengage_at <= self._last_sp_s < math.inf and self._request_offboard(
-            now, after_warmup=False
-        ):
-            self._reengage_at = math.inf
-            self._event(EventLevel.WARNING, "back from the outage: re-engaging OFFBOARD")
+        # may still say OFFBOARD; ask again as soon as a fresh setpoint has gone out, unless
+        # the failsafe branch below already did and was obeyed.
+        if self._reengage_at <= self._last_sp_s < math.inf:
+            t = self._offboard_ticket
+            if (
+                self._offboard_asked_s >= self._reengage_at
+                and t is not None
+                and t.done
+                and t.result is not None
+                and t.result.ok
+            ):
+                self._reengage_at = math.inf
+            elif self._request_offboard(now, after_warmup=False):
+                self._reengage_at = math.inf
+                self._event(EventLevel.WARNING, "back from the outage: re-engaging OFFBOARD")
         if st.in_offboard:
             self._was_offboard = True
             return

@@ -3,6 +3,10 @@
 Used by the lockstep harness: the same agent code, the same autopilot, no sockets and no
 clock. Commands complete within the :meth:`poll` that follows their submission with the
 ``MAV_RESULT`` the simulated autopilot returns (what its MAVLink endpoint would ACK).
+
+:attr:`DirectLink.connected` cuts the link for fault runs: while it is ``False`` no telemetry
+arrives (the last state ages, as a silent vehicle's would), setpoints are lost and commands fail
+as unacknowledged ones do on a MAVLink link.
 """
 
 from __future__ import annotations
@@ -39,9 +43,17 @@ class DirectLink(VehicleLink):
         super().__init__(vehicle.vehicle_id, Flavour.PX4)
         self.vehicle = vehicle
         self._state: VehicleState | None = None
+        self.connected = True
+        """``False``: the link is cut (nothing arrives, nothing is delivered)."""
 
     def poll(self, now_s: float) -> None:
         v = self.vehicle
+        if not self.connected:
+            for ticket in self._take_submitted():
+                name = ticket.command.value
+                msg = f"vehicle {self.vehicle_id}: {name} failed: no COMMAND_ACK (link cut)"
+                ticket.complete(CommandResult(False, None, msg))
+            return
         for ticket in self._take_submitted():
             result = self._execute(ticket.command, ticket.argument)
             ok = result == MavResult.ACCEPTED
@@ -88,7 +100,8 @@ class DirectLink(VehicleLink):
         return self._state
 
     def send_setpoint(self, setpoint: PositionTarget | AttitudeTarget, now_s: float) -> None:
-        self.vehicle.submit_setpoint(setpoint)
+        if self.connected:
+            self.vehicle.submit_setpoint(setpoint)
 
     def hover_thrust(self) -> float | None:
         return self.vehicle.get_param("MPC_THR_HOVER")
