@@ -143,7 +143,8 @@ class _Fleet:
         return stats
 
 
-def bench_one_vehicle(window_s: float) -> dict[str, object]:
+def bench_one_vehicle(window_s: float, quiet: tuple[float | None, float]) -> dict[str, object]:
+    load0 = wait_for_quiet(*quiet)
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t_start = time.monotonic()
     fleet = _Fleet(find_free_plan(1, start=20000), 1, [])
@@ -169,12 +170,16 @@ def bench_one_vehicle(window_s: float) -> dict[str, object]:
         "cpu_fraction_of_core": (c1 - c0) / (t1 - t0),
         "datagrams_per_s": datagrams / (t1 - t0),
         "process_wall_s": total_wall,
+        "load_avg_1m_before": load0,
         "load_avg_1m": os.getloadavg()[0],
         "loop": loop,
     }
 
 
-def bench_cohosted(n: int, stepper: str, gcs: str, window_s: float) -> dict[str, object]:
+def bench_cohosted(
+    n: int, stepper: str, gcs: str, window_s: float, quiet: tuple[float | None, float]
+) -> dict[str, object]:
+    load0 = wait_for_quiet(*quiet)
     fleet = _Fleet(find_free_plan(n, start=24000), n, ["--stepper", stepper, "--gcs-rates", gcs])
     try:
         fleet.take_off_all()
@@ -189,9 +194,20 @@ def bench_cohosted(n: int, stepper: str, gcs: str, window_s: float) -> dict[str,
         "gcs_rates": gcs,
         "vehicles": n,
         "cpu_fraction_of_core": (c1 - c0) / (t1 - t0),
+        "load_avg_1m_before": load0,
         "load_avg_1m": os.getloadavg()[0],
         "loop": loop,
     }
+
+
+def wait_for_quiet(max_load: float | None, timeout_s: float) -> float:
+    """Wait (bounded) until the 1-minute load average is below ``max_load``; the load."""
+    deadline = time.monotonic() + timeout_s
+    while max_load is not None and os.getloadavg()[0] >= max_load:
+        if time.monotonic() > deadline:
+            break
+        time.sleep(5.0)
+    return os.getloadavg()[0]
 
 
 # ------------------------------------------------------------------------ in-process
@@ -284,10 +300,18 @@ def main() -> None:
         "--only-one-vehicle", action="store_true", help="measure the one-vehicle CPU only"
     )
     ap.add_argument("--repeat", type=int, default=3, help="one-vehicle windows (median kept)")
+    ap.add_argument(
+        "--quiet-load",
+        type=float,
+        default=None,
+        help="before each process measurement, wait until the 1-min load average is below this",
+    )
+    ap.add_argument("--quiet-timeout", type=float, default=600.0, help="bound of that wait, s")
     args = ap.parse_args()
+    quiet = (args.quiet_load, args.quiet_timeout)
     if args.only_one_vehicle:
         for _ in range(3):
-            one = bench_one_vehicle(args.window)
+            one = bench_one_vehicle(args.window, quiet)
             print(
                 f"one vehicle hovering: {100 * one['cpu_fraction_of_core']:.2f} % of a core, "
                 f"missed {one['loop']['missed_deadlines']} ticks, load {os.getloadavg()[0]:.2f}"
@@ -303,12 +327,12 @@ def main() -> None:
     }
     res["costs"] = bench_costs()
     res["hover"] = bench_hover(60.0)
-    runs = [bench_one_vehicle(args.window) for _ in range(args.repeat)]
+    runs = [bench_one_vehicle(args.window, quiet) for _ in range(args.repeat)]
     cpus = sorted(r["cpu_fraction_of_core"] for r in runs)
     res["one_vehicle"] = runs[[r["cpu_fraction_of_core"] for r in runs].index(cpus[len(cpus) // 2])]
     res["one_vehicle_runs"] = runs
     res["cohosted"] = [
-        bench_cohosted(args.count, stepper, gcs, args.window)
+        bench_cohosted(args.count, stepper, gcs, args.window, quiet)
         for stepper, gcs in (("scalar", "normal"), ("batched", "normal"), ("scalar", "sitl"))
     ]
     res["machine"]["load_avg_1m_at_end"] = os.getloadavg()[0]  # type: ignore[index]

@@ -230,7 +230,6 @@ class Autopilot:
             if not hz > 0.0:
                 raise ValueError(f"{name}_loop_hz must be > 0, got {hz}")
         self.params = params
-        self._model = model
         self._outer_dt = 1.0 / position_loop_hz
         self._att_dt = 1.0 / attitude_loop_hz
         self._inner_dt = 1.0 / rate_loop_hz
