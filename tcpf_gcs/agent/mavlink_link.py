@@ -485,6 +485,11 @@ class MavlinkSettings:
     """Silence after which the vehicle counts as lost: the next frame starts a reconnect."""
     reboot_backstep_s: float = 2.0
     """A ``time_boot_ms`` this far behind the latest seen means the vehicle rebooted, s."""
+    reboot_clock_lag_s: float = 0.5
+    """A ``time_boot_ms`` behind the latest seen and this far behind the vehicle clock as the
+    link tracks it (its least-delay offset from LOCAL_POSITION_NED) also means a reboot, s:
+    this catches a restart after less than ``reboot_backstep_s`` of uptime (whose positions
+    would otherwise all read as stale)."""
     signing_key: bytes | None = None
     """32-byte MAVLink 2 signing key (:func:`parse_signing_key`, :func:`load_signing_key`)."""
     signing_link_id: int = 0
@@ -507,6 +512,7 @@ class MavlinkSettings:
             "heartbeat_period_s",
             "link_timeout_s",
             "reboot_backstep_s",
+            "reboot_clock_lag_s",
         )
         for name, hz in self.other_stream_rates_hz:
             if not hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"):
@@ -1277,7 +1283,14 @@ class MavlinkLink(VehicleLink):
 
     def _check_boot_time(self, time_boot_ms: int, now_s: float) -> None:
         prev = self._boot_ms_max
-        if prev is not None and time_boot_ms + self.settings.reboot_backstep_s * 1000 < prev:
+        st = self.settings
+        # How far this sample lags the vehicle clock as tracked on the link clock (−inf until
+        # the first LOCAL_POSITION_NED): a delay on a live link, the old uptime after a reboot.
+        lag_s = now_s - self._boot_offset_s - time_boot_ms / 1000.0
+        if prev is not None and (
+            time_boot_ms + st.reboot_backstep_s * 1000 < prev
+            or (time_boot_ms < prev and lag_s > st.reboot_clock_lag_s)
+        ):
             self._c.reboots += 1
             log.warning(
                 "vehicle %d rebooted (time_boot_ms %d after %d)",

@@ -779,8 +779,9 @@ class ScriptedArduPilotPeer:
         self.in_progress: set[int] = set()
         self.refuse: set[int] = set()
 
-    def reboot(self) -> None:
-        self._boot_t0 = time.monotonic()
+    def reboot(self, up_for_s: float = 0.0) -> None:
+        """Restart the vehicle clock (as if it had booted ``up_for_s`` ago)."""
+        self._boot_t0 = time.monotonic() - up_for_s
 
     def close(self) -> None:
         self.sock.close()
@@ -923,6 +924,35 @@ def test_reboot_clears_and_re_requests_the_origin(ardupilot) -> None:
     drv.connected(5.0)
     again = [m for m in peer.commands if m.command == mavlink.MAV_CMD_REQUEST_MESSAGE]
     assert len(again) >= requests + 2
+    assert link.counters.reboots == 1
+
+
+def test_a_restart_after_a_short_uptime_is_a_reboot(ardupilot) -> None:
+    # Up for 1 s only: time_boot_ms steps back by less than reboot_backstep_s (2 s), but the
+    # samples lag the vehicle clock the link tracks by the old uptime.
+    peer, link, drv = ardupilot
+    peer.reboot(up_for_s=1.0)
+    drv.until(
+        lambda: link.vehicle_time_boot_s is not None and link.vehicle_time_boot_s < 1.2,
+        2.0,
+        "new boot seen",
+    )
+    drv.connected(5.0)
+    assert link.counters.reboots == 0
+    up_s = link.vehicle_time_boot_s
+    assert up_s is not None and up_s < link.settings.reboot_backstep_s
+    peer.reboot()
+    drv.until(lambda: link.counters.reboots == 1, 2.0, "reboot")
+    drv.connected(5.0)
+    drv.until(
+        lambda: link.state() is not None and link.state().position_time_s is not None,
+        2.0,
+        "position",
+    )
+    st = link.state()
+    assert st is not None
+    # Positions read as fresh again (the offset was re-estimated on the new boot).
+    assert drv.clock.monotonic() - st.position_time_s < 0.25
     assert link.counters.reboots == 1
 
 
