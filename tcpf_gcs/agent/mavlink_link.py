@@ -113,6 +113,8 @@ Address = tuple[str, int]
 Params7 = tuple[float, float, float, float, float, float, float]
 
 _NAN = math.nan
+_CLOCK_DRIFT = 200e-6
+"""Largest rate at which the vehicle clock may run slower than the link clock (200 ppm)."""
 _SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
 _NEW_STREAM_TOLERANCE = 6_000_000  # 60 s in 10 µs units (pymavlink's and the spec's choice)
@@ -776,6 +778,7 @@ class MavlinkLink(VehicleLink):
         self._position: Vec3 | None = None
         self._position_time_s = _NAN
         self._boot_offset_s = math.inf  # min over samples of (receive time − time_boot)
+        self._boot_offset_at_s = -math.inf  # link time of the estimate
         self._velocity: Vec3 = (0.0, 0.0, 0.0)
         self._q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self._have_quaternion = False
@@ -1321,9 +1324,16 @@ class MavlinkLink(VehicleLink):
         self._position = (float(msg.x), float(msg.y), float(msg.z))
         self._velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
         # When the vehicle measured it, on the link clock: its time_boot plus the smallest
-        # (receive − time_boot) seen, i.e. the vehicle clock offset with the least delay.
+        # (receive − time_boot) seen, i.e. the vehicle clock offset with the least delay. The
+        # estimate creeps up at _CLOCK_DRIFT so that it follows a vehicle clock slower than
+        # ours (crystals differ by tens of ppm: without it positions would read as stale
+        # after an hour or two); each sample pulls it down to its own offset.
         boot_s = msg.time_boot_ms / 1000.0
-        self._boot_offset_s = min(self._boot_offset_s, now_s - boot_s)
+        crept = self._boot_offset_s
+        if crept < math.inf:
+            crept += _CLOCK_DRIFT * max(0.0, now_s - self._boot_offset_at_s)
+        self._boot_offset_s = min(crept, now_s - boot_s)
+        self._boot_offset_at_s = now_s
         self._position_time_s = boot_s + self._boot_offset_s
 
     def _set_quaternion(self, msg: Any, q: tuple[float, float, float, float]) -> bool:

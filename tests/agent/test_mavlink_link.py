@@ -43,7 +43,7 @@ from tcpf_gcs.agent.mavlink_link import (
     parse_signing_key,
     px4_custom_mode,
 )
-from tcpf_gcs.clock import SystemClock
+from tcpf_gcs.clock import SimClock, SystemClock
 from tcpf_gcs.frames import FrameMap
 from tcpf_gcs.ports import PortInUseError, PortPlan
 from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
@@ -954,6 +954,31 @@ def test_a_restart_after_a_short_uptime_is_a_reboot(ardupilot) -> None:
     # Positions read as fresh again (the offset was re-estimated on the new boot).
     assert drv.clock.monotonic() - st.position_time_s < 0.25
     assert link.counters.reboots == 1
+
+
+def test_a_slow_vehicle_clock_does_not_age_its_positions() -> None:
+    # Two simulated hours of a vehicle whose clock runs 100 ppm slow, one sample a second: a
+    # least-delay offset that never forgets would date the last position 0.72 s in the past.
+    clock = SimClock()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(5.0)
+        with MavlinkLink(f"udpout://127.0.0.1:{peer.getsockname()[1]}", 7, clock=clock) as link:
+            link.poll(0.0)  # its HEARTBEAT tells the peer where the link is
+            _, addr = peer.recvfrom(65535)
+            mav = mavlink.MAVLink(None, 7, 1)
+            hb = mavlink.MAVLink_heartbeat_message(2, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 4, 3)
+            for k in range(7200):
+                clock.t_s = float(k)
+                boot_ms = int(k * (1.0 - 100e-6) * 1000)
+                pos = mavlink.MAVLink_local_position_ned_message(boot_ms, 1.0, 2.0, -3.0, 0, 0, 0)
+                peer.sendto(bytes(hb.pack(mav)) + bytes(pos.pack(mav)), addr)
+                assert select.select([link], [], [], 5.0)[0]
+                link.poll(clock.t_s)
+                st = link.state()
+                assert st is not None and st.position_time_s is not None
+                assert clock.t_s - st.position_time_s < 0.01, k
+            assert link.counters.reboots == 0 and link.counters.invalid_telemetry == 0
 
 
 def test_tlog_has_the_mavproxy_format(ardupilot, tmp_path) -> None:
