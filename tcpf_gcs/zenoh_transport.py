@@ -83,6 +83,7 @@ __all__ = [
     "Received",
     "TransportCounters",
     "TransportError",
+    "ZenohRouter",
     "ZenohSettings",
     "default_ground_station_id",
 ]
@@ -352,6 +353,52 @@ def _load_file(path: Path) -> zenoh.Config:
         # Zenoh appends the Rust source location (" at /root/.cargo/..."): drop it.
         text = str(exc).split(" at /", 1)[0].strip()
         raise ConfigError(str(path), None, f"not a valid Zenoh configuration: {text}") from None
+
+
+class ZenohRouter:
+    """A standalone Zenoh router session: the rendezvous point of fleets across hosts.
+
+    What ``zenohd`` is, for hosts that have only the Python wheel (PyPI ships no ``zenohd``).
+    It routes every fleet; it subscribes to nothing and decodes nothing. The settings decide
+    where it listens (multicast scouting off, as for every tcpf session, unless a JSON5 file
+    says otherwise) and whom it admits (``credentials_file``).
+
+    Raises
+    ------
+    ValueError
+        If ``settings.mode`` is not ``"router"`` or it listens nowhere.
+    TransportError
+        If Zenoh cannot open it (a port in use, an address not on this host).
+    """
+
+    def __init__(self, settings: ZenohSettings) -> None:
+        if settings.mode != "router":
+            raise ValueError(f"a router needs mode 'router', the settings say {settings.mode!r}")
+        config = settings.zenoh_config()
+        if not json.loads(config.get_json("listen/endpoints")):
+            raise ValueError("a router must listen somewhere: give a listen endpoint")
+        self.settings = settings
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise TransportError(
+                f"cannot open the Zenoh router ({settings.describe()}): "
+                f"{str(exc).split(' at /', 1)[0]}"
+            ) from None
+
+    def listen_endpoints(self) -> list[str]:
+        """The endpoints it was configured to listen on."""
+        return list(json.loads(self.settings.zenoh_config().get_json("listen/endpoints")))
+
+    def close(self) -> None:
+        """Close the session (its clients lose their router)."""
+        self._session.close()
+
+    def __enter__(self) -> ZenohRouter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def default_ground_station_id(pid: int | None = None) -> int:

@@ -3,11 +3,17 @@
     tcpf-fleet up SCENARIO [--cohost] [--external URL ...] [--port-offset K] [--run-dir D]
         [--signing-key-file KEY] [--zenoh-credentials-file F --zenoh-user U --zenoh-password-file P]
     tcpf-fleet down FLEET_OR_SCENARIO
+    tcpf-fleet router --listen tcp/ADDR:PORT [...] [--zenoh-config F] [--zenoh-credentials-file F]
 
 ``up`` runs in the foreground: it prints the fleet's state, reports any child that exits (by
 name, with its exit status; ``--restart`` starts it again) and tears everything down on Ctrl-C,
 SIGTERM or ``tcpf-fleet down``. Exit status: 0 after a clean teardown, 1 if the fleet could not
 come up, 2 bad input (including a port already in use).
+
+``router`` hosts a standalone Zenoh router, the rendezvous point of agents and ground stations
+on several hosts (PyPI's Zenoh has no ``zenohd``), until Ctrl-C or SIGTERM: it listens only
+where it is told, with multicast scouting off. Exit status: 0 when stopped, 1 if Zenoh cannot
+open it (an address not on this host, a port in use), 2 bad input.
 """
 
 from __future__ import annotations
@@ -65,6 +71,22 @@ def build_parser() -> argparse.ArgumentParser:
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
     down.add_argument("--state-dir", type=Path, default=STATE_DIR)
     down.add_argument("--timeout-s", type=float, default=15.0)
+    router = sub.add_parser("router", help="host a Zenoh router for fleets across hosts")
+    router.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="LOCATOR",
+        help="Zenoh locator to listen on, e.g. tcp/10.0.0.1:7447 (repeatable)",
+    )
+    router.add_argument(
+        "--zenoh-config", type=Path, help="Zenoh JSON5 file (TLS, ...); its keys win"
+    )
+    router.add_argument(
+        "--zenoh-credentials-file",
+        type=Path,
+        help="admit only the user:password lines of this file",
+    )
     return p
 
 
@@ -167,10 +189,44 @@ def _down(args: argparse.Namespace) -> int:
     return 1
 
 
+def _router(args: argparse.Namespace) -> int:
+    from tcpf_gcs.zenoh_transport import TransportError, ZenohRouter, ZenohSettings
+
+    try:
+        if args.zenoh_credentials_file is not None and not args.zenoh_credentials_file.is_file():
+            raise ValueError(f"{args.zenoh_credentials_file}: credentials file does not exist")
+        settings = ZenohSettings(
+            mode="router",
+            listen=tuple(args.listen),
+            credentials_file=args.zenoh_credentials_file,
+        )
+        if args.zenoh_config is not None:
+            settings = ZenohSettings.from_file(args.zenoh_config, base=settings)
+        router = ZenohRouter(settings)
+    except (ConfigError, ValueError) as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 2
+    except TransportError as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with router:
+        auth = ", user/password required" if settings.credentials_file is not None else ""
+        endpoints = ", ".join(router.listen_endpoints())
+        print(f"tcpf-fleet: Zenoh router listening on {endpoints}{auth}", flush=True)
+        while not stop.wait(0.5):
+            pass
+    print("tcpf-fleet: router stopped", flush=True)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tcpf-fleet``."""
     args = build_parser().parse_args(argv)
-    return _up(args) if args.command == "up" else _down(args)
+    commands = {"up": _up, "down": _down, "router": _router}
+    return commands[args.command](args)
 
 
 if __name__ == "__main__":

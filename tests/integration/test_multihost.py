@@ -47,7 +47,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from netns import TCP_ESTABLISHED, TCP_LISTEN, NamespacesUnavailable, VirtualNetwork, inet_sockets
+from netns import NamespacesUnavailable, VirtualNetwork
+from proc_sockets import TCP_ESTABLISHED, TCP_LISTEN, inet_sockets
 
 from tcpf_gcs.fleet.launcher import AGENT_READY, SIM_READY
 from tcpf_gcs.fleet.supervisor import Supervisor

@@ -47,7 +47,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing
 
 import pytest
 from fleet_helpers import assert_all_down, launch
-from netns import TCP_LISTEN, InetSocket, inet_sockets
+from proc_sockets import TCP_LISTEN, InetSocket, inet_sockets
 from pymavlink.dialects.v20 import common as mav2
 
 from tcpf_gcs.agent.mavlink_link import decode_px4_mode

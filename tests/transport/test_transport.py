@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import random
 import shutil
 import subprocess
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from proc_sockets import tcp_listening
 from transport_children import TAKEOFF_LIMIT_M, Child
 
 from tcpf_gcs.config import ConfigError
@@ -403,45 +403,17 @@ def test_a_bad_json5_file_is_a_clear_error_naming_it(tmp_path: Path, text, probl
     assert ".cargo" not in str(err.value)
 
 
-def _listening(pid: int) -> set[tuple[str, int]]:
-    """(address, port) of every listening TCP socket of process ``pid`` (from /proc)."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    found = set()
-    for table in ("tcp", "tcp6"):
-        with open(f"/proc/{pid}/net/{table}") as f:
-            next(f)
-            for line in f:
-                cols = line.split()
-                local, state, inode = cols[1], cols[3], cols[9]
-                if state != "0A" or inode not in inodes:  # 0A = LISTEN
-                    continue
-                addr_hex, port_hex = local.split(":")
-                if table == "tcp":
-                    addr = ".".join(str(b) for b in reversed(bytes.fromhex(addr_hex)))
-                else:
-                    addr = addr_hex  # any IPv6 listener is a failure below
-                found.add((addr, int(port_hex, 16)))
-    return found
-
-
 def test_default_sessions_listen_only_on_loopback(agents, plan) -> None:
     a, _ = agents
     router_child = Child(FLEET, ZenohSettings.embedded(plan.zenoh(1), rendezvous=True))
     peer_child = Child(FLEET, ZenohSettings.loopback_peer([plan.zenoh(1)]))
     try:
         assert router_child.ready and peer_child.ready
-        router_sockets = _listening(router_child.pid)
+        router_sockets = tcp_listening(router_child.pid)
         assert router_sockets == {("127.0.0.1", plan.zenoh(1))}
-        peer_sockets = _listening(peer_child.pid)
+        peer_sockets = tcp_listening(peer_child.pid)
         assert peer_sockets and all(addr == "127.0.0.1" for addr, _ in peer_sockets)
-        assert _listening(a.pid) == set()  # clients listen nowhere
+        assert tcp_listening(a.pid) == set()  # clients listen nowhere
     finally:
         router_child.stop()
         peer_child.stop()
@@ -547,7 +519,7 @@ def test_mutual_tls_from_json5_files(plan, tmp_path: Path) -> None:
     router_child = Child(FLEET, router_settings, (1,))
     try:
         assert router_child.ready, router_child.error
-        assert _listening(router_child.pid) == {("127.0.0.1", port)}
+        assert tcp_listening(router_child.pid) == {("127.0.0.1", port)}
         router_child.call("stream", 100.0)
         with FleetSession(FLEET, ZenohSettings.from_file(client_file)) as session:
             got = threading.Event()
