@@ -31,6 +31,7 @@ __all__ = [
     "Gains",
     "PaceProfile",
     "alpha_bar",
+    "alpha_bar_vec3",
     "coordination_accel",
     "coupling_from_neighbours",
     "diam",
@@ -103,13 +104,23 @@ def alpha_bar(pd_dot: ArrayLike, e_pf: ArrayLike, epsilon_m_s: float) -> NDArray
     if len(pd_dot) == 3 and np.ndim(pd_dot) == 1:  # one vehicle: plain floats, 10× cheaper
         v0, v1, v2 = (float(x) for x in pd_dot)
         e0, e1, e2 = (float(x) for x in e_pf)
-        return (v0 * e0 + v1 * e1 + v2 * e2) / (
-            math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) + epsilon_m_s
-        )
+        return alpha_bar_vec3((v0, v1, v2), (e0, e1, e2), epsilon_m_s)
     v = np.asarray(pd_dot, dtype=float)
     e = np.asarray(e_pf, dtype=float)
     out = np.sum(v * e, axis=-1) / (np.linalg.norm(v, axis=-1) + epsilon_m_s)
     return float(out) if out.ndim == 0 else out
+
+
+def alpha_bar_vec3(
+    pd_dot: tuple[float, float, float], e_pf: tuple[float, float, float], epsilon_m_s: float
+) -> float:
+    """ᾱ of one vehicle from Python floats (the agent's call every tick; no numpy at all).
+
+    The one-vehicle case of :func:`alpha_bar`, which delegates here.
+    """
+    v0, v1, v2 = pd_dot
+    e0, e1, e2 = e_pf
+    return (v0 * e0 + v1 * e1 + v2 * e2) / (math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) + epsilon_m_s)
 
 
 def coupling_from_neighbours(gamma_i: float, neighbour_gammas: Sequence[float]) -> float:
@@ -185,6 +196,20 @@ class PaceProfile:
         if t1 <= t0:
             return rs[k + 1]
         return rs[k] + (rs[k + 1] - rs[k]) * (t_s - t0) / (t1 - t0)
+
+    def flat_until(self, t_s: float) -> float:
+        """How long γ̇_d stays at :meth:`rate` ``(t_s)`` exactly: ``rate(τ) == rate(t_s)`` for
+        every ``t_s ≤ τ < flat_until(t_s)`` (``inf`` after the last knot; ``t_s`` itself on
+        a ramp). The agent's integrator evaluates γ̇_d once per flat piece with it."""
+        ts, rs = self.knots_t_s, self.knots_rate
+        k = bisect.bisect_right(ts, t_s) - 1
+        if k < 0:
+            return ts[0]
+        if k + 1 >= len(ts):
+            return math.inf
+        if ts[k + 1] > ts[k] and rs[k + 1] == rs[k]:  # rs[k] + 0·x on the whole piece
+            return ts[k + 1]
+        return t_s
 
     def accel(self, t_s: float) -> float:
         """γ̈_d(t) (0 at steps, which are impulses)."""

@@ -166,7 +166,11 @@ class LockstepHarness:
             ned = FrameMap(origin, v.ekf_origin).point_to_ned(agent_probe_start)
             v.reset_hovering(ned, yaw_rad=math.radians(cfg.yaw_deg), mode=FlightMode.AUTO_LOITER)
             self.vehicles[vid] = v
-            log = FlightLog(run_dir / "vehicles" / str(vid)) if run_dir is not None else None
+            log = (
+                FlightLog(run_dir / "vehicles" / str(vid), refresh_summary=False)
+                if run_dir is not None
+                else None
+            )
             self.links[vid] = DirectLink(v)
             self.agents[vid] = Agent(scenario, vid, self.links[vid], self.bus, self.clock, log=log)
         self._k = 0

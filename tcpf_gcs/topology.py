@@ -199,7 +199,7 @@ class Schedule:
         if t_s < 0:
             raise ValueError(f"the schedule starts at mission time 0, got t = {t_s}")
         if isinstance(t_s, float):
-            p = float(self.period_s)
+            p = self._period_f
             if self.periodic:
                 t_s = math.fmod(t_s, p)
             elif t_s >= p:
@@ -222,7 +222,29 @@ class Schedule:
 
     def is_active(self, i: int, j: int, t_s: Number) -> bool:
         """Whether i receives from j at mission time ``t_s``."""
-        return (i, j) in self.graph_at(t_s).edges
+        k = self.slot_index_at(t_s)
+        return (i, j) in (self._edge_sets[k] if k is not None else self._tail_edges)
+
+    def neighbours_at(self, i: int, t_s: Number) -> tuple[int, ...]:
+        """``graph_at(t_s).neighbours(i)``: the j that i receives from at ``t_s``, sorted.
+
+        The agent's hot path: one slot lookup and a table built once per schedule, instead of
+        a scan of the slot's edges (``tests/agent/test_tick_equivalence.py`` compares them).
+        """
+        k = self.slot_index_at(t_s)
+        row = self._neighbour_table[i]
+        return row[k] if k is not None else row[-1]
+
+    @cached_property
+    def _neighbour_table(self) -> dict[int, tuple[tuple[int, ...], ...]]:
+        """For each vehicle i: its sorted in-neighbours in each slot, then in the tail."""
+        tail = self.tail if self.tail is not None else Digraph(frozenset())
+        graphs = [s.graph for s in self.slots] + [tail]
+        return {i: tuple(g.neighbours(i) for g in graphs) for i in self.vehicle_ids}
+
+    @cached_property
+    def _tail_edges(self) -> frozenset[Edge]:
+        return self.tail.edges if self.tail is not None else frozenset()
 
     def laplacian_at(self, t_s: Number) -> NDArray:
         """L(t) = Δ(t) − A(t) at mission time ``t_s``."""

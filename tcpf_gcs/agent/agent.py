@@ -37,7 +37,7 @@ import numpy as np
 
 from tcpf_gcs.agent.config import AgentConfig
 from tcpf_gcs.agent.coordinator import Coordinator, LinkEmulator, LinkSettings
-from tcpf_gcs.agent.flightlog import FlightLog, FlightRow
+from tcpf_gcs.agent.flightlog import FlightLog, FlightRow, format_setpoint_columns
 from tcpf_gcs.agent.link import (
     CommandResult,
     CommandTicket,
@@ -51,7 +51,7 @@ from tcpf_gcs.agent.pathfollow import (
     reference_from_trajectory,
 )
 from tcpf_gcs.clock import Clock
-from tcpf_gcs.coordination import PaceProfile, alpha_bar
+from tcpf_gcs.coordination import PaceProfile, alpha_bar_vec3
 from tcpf_gcs.frames import FrameMap
 from tcpf_gcs.scenario import Scenario
 from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
@@ -75,6 +75,10 @@ __all__ = ["Agent", "AgentTransport", "Phase"]
 
 Phase = AgentPhase
 
+Vec3 = tuple[float, float, float]
+
+_NO_SETPOINT = object()
+
 _SAME_START_NS = 50_000_000
 """A START within 50 ms of the mission start in force is the same start (rejoin estimates)."""
 
@@ -92,6 +96,8 @@ _MAX_PREDICTION_S = 0.25
 feedback, no e_PF), long before the link counts as lost."""
 
 _FLYING = (Phase.PREPARING, Phase.READY, Phase.RUNNING, Phase.ARRIVED)
+_PHASE_NAMES = {p: p.name for p in Phase}
+_NAN3 = (math.nan, math.nan, math.nan)
 _HANDOVER = {
     CommandCode.HOLD: VehicleCommand.HOLD,
     CommandCode.LAND: VehicleCommand.LAND,
@@ -176,6 +182,15 @@ class Agent:
             float(p0[k] + vc.initial_offset_enu_m[k]) for k in range(3)
         )  # type: ignore[assignment]
         self.yaw_rad = math.radians(self.config.yaw_deg)
+        # Per-tick constants (the configuration is frozen).
+        self._control_every = self.config.control_every
+        self._telemetry_every = self.config.telemetry_every
+        self._epsilon_m_s = scenario.mission.gains.epsilon_m_s
+        self._max_accel_m_s2 = self.config.gains.max_accel_m_s2
+        self._desired_gamma = math.nan  # the γ of _desired_value (NaN: none yet)
+        self._desired_value: tuple[Vec3, Vec3, Vec3] = (_NAN3, _NAN3, _NAN3)
+        self._sp_text_of: object = _NO_SETPOINT  # the setpoint _sp_text was formatted for
+        self._sp_text = ""
         self.pace: PaceProfile = scenario.mission.pace_profile
         net = scenario.network
         overrides = {
@@ -330,17 +345,14 @@ class Agent:
                 self._coordinate(mission_t)
         if self.phase == Phase.PREPARING:
             self._prepare(st, now)
-        if (
-            self.phase in _FLYING
-            and not self._suspended
-            and self._tick % self.config.control_every == 0
-        ):
+        if self.phase in _FLYING and not self._suspended and self._tick % self._control_every == 0:
             self._send_setpoint(st, now)
-        if self._tick % self.config.telemetry_every == 0:
+        if self._tick % self._telemetry_every == 0:
             self._publish_telemetry(st, link_ok, mission_t)
-        self._flush_events(mission_t)
+        if self._events:
+            self._flush_events(mission_t)
         if self.log is not None:
-            self.log.write(self._row(now, mission_t, st, link_ok))
+            self.log.write_fast(self._row_head(now, mission_t, st, link_ok))
             if self._tick % _SUMMARY_EVERY == 0:  # a crashed agent still leaves a summary
                 self.log.summary = self.summary(latency=False)
         self._tick += 1
@@ -517,20 +529,20 @@ class Agent:
     def _coordinate(self, mission_t: float) -> None:
         c = self.coordinator
         assert c is not None
-        ds = self.trajectory.state(c.gamma)
-        pd = ds.position_enu_m
-        self._pd_enu = (float(pd[0]), float(pd[1]), float(pd[2]))
-        if math.isnan(self._p_enu[0]):
+        pd, pd_dot, _ = self._desired(c.gamma)
+        self._pd_enu = pd
+        p = self._p_enu
+        if math.isnan(p[0]):
             self._alpha = 0.0  # no position: no path-following feedback into γ
-            self._e_pf = (math.nan, math.nan, math.nan)
+            self._e_pf = _NAN3
         else:
-            e = (self._p_enu[0] - pd[0], self._p_enu[1] - pd[1], self._p_enu[2] - pd[2])
-            self._e_pf = (float(e[0]), float(e[1]), float(e[2]))
-            self._alpha = alpha_bar(ds.velocity_enu_m_s, e, self.scenario.mission.gains.epsilon_m_s)
+            e = (p[0] - pd[0], p[1] - pd[1], p[2] - pd[2])
+            self._e_pf = e
+            self._alpha = alpha_bar_vec3(pd_dot, e, self._epsilon_m_s)
         c.receive(self.emulator.deliver(mission_t))
         g_before, t_before = c.gamma, c.t_s
         c.advance(mission_t, self._alpha, self.emulator.stats)
-        self._used_now = c.neighbours_used_since(t_before)
+        self._used_now = c.last_used  # = c.neighbours_used_since(t_before)
         self.transport.publish(
             self.vehicle_id, Coord(c.gamma, c.gamma_dot), mission_time_s=mission_t
         )
@@ -539,6 +551,15 @@ class Agent:
             self.arrival_mission_s = t_before + frac * (c.t_s - t_before)
             self.phase = Phase.ARRIVED
             self._event(EventLevel.INFO, f"arrived at t = {self.arrival_mission_s:.3f} s")
+
+    def _desired(self, gamma: float) -> tuple[Vec3, Vec3, Vec3]:
+        """p_d, ṗ_d, p̈_d at ``gamma`` (:meth:`Trajectory.state_floats`), keeping the last value:
+        the γ a setpoint is sent for is the γ the next tick's ᾱ is computed at."""
+        if gamma == self._desired_gamma:
+            return self._desired_value
+        value = self.trajectory.state_floats(gamma)
+        self._desired_gamma, self._desired_value = gamma, value
+        return value
 
     # ------------------------------------------------------------------ setpoints
 
@@ -557,15 +578,16 @@ class Agent:
                 yaw_rad=self.yaw_rad,
             )
         else:
-            ds = self.trajectory.state(c.gamma)
+            pd, pd_dot, pd_ddot = self._desired(c.gamma)
+            fr = self.frames
             ref = reference_from_trajectory(
-                self.frames.point_to_ned(ds.position_enu_m),
-                self.frames.vector_to_ned(ds.velocity_enu_m_s),
-                self.frames.vector_to_ned(ds.acceleration_enu_m_s2),
+                fr.point_to_ned(pd),
+                fr.vector_to_ned(pd_dot),
+                fr.vector_to_ned(pd_ddot),
                 c.gamma_dot,
                 c.gamma_ddot,
                 self.yaw_rad,
-                max_accel_m_s2=self.config.gains.max_accel_m_s2,
+                max_accel_m_s2=self._max_accel_m_s2,
             )
             if self.config.controller == "rates" and st is not None:
                 hover = self.link.hover_thrust()
@@ -653,6 +675,8 @@ class Agent:
             p.future.set_result(Reply(status, p.command.code, message))
 
     def _process_commands(self, st: VehicleState | None, mission_t: float) -> None:
+        if not (self._commands or self._active or self._active_prepare):
+            return  # nothing queued, nothing in flight (the common tick)
         while self._commands:
             p = self._commands.popleft()
             try:
@@ -815,9 +839,67 @@ class Agent:
         )
         self.transport.publish(self.vehicle_id, telem, mission_time_s=mission_t)
 
+    def _row_head(
+        self, now: float, mission_t: float, st: VehicleState | None, link_ok: bool
+    ) -> tuple[Any, ...]:
+        """This tick's log row for :meth:`FlightLog.write_fast`: the values of
+        :meth:`_row`'s ``FlightRow.values()`` up to ``neighbours``, then the setpoint columns
+        as text, formatted once per setpoint sent (the row comes out as the same text:
+        ``tests/agent/test_tick_equivalence.py``)."""
+        c = self.coordinator
+        if c is not None:
+            g, gd, gdd, alpha, nbrs = (
+                c.gamma,
+                c.gamma_dot,
+                c.gamma_ddot,
+                self._alpha,
+                self._used_now,
+            )
+        else:
+            g = gd = gdd = alpha = math.nan
+            nbrs = ()
+        if st is not None:
+            mode, armed = st.mode.replace(",", ";"), int(bool(st.armed))
+        else:
+            mode, armed = "", 0
+        sp = self._last_setpoint
+        if sp is not self._sp_text_of:
+            self._sp_text = format_setpoint_columns(_setpoint_values(sp))
+            self._sp_text_of = sp
+        e, p, v, pd = self._e_pf, self._p_enu, self._v_enu, self._pd_enu
+        return (
+            now - self._t_start,
+            mission_t,
+            _PHASE_NAMES[self.phase],
+            mode,
+            armed,
+            int(link_ok),
+            g,
+            gd,
+            gdd,
+            self.pace.rate(mission_t) if not math.isnan(mission_t) else math.nan,
+            alpha,
+            e[0],
+            e[1],
+            e[2],
+            math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]),
+            p[0],
+            p[1],
+            p[2],
+            v[0],
+            v[1],
+            v[2],
+            pd[0],
+            pd[1],
+            pd[2],
+            _neighbours_text(nbrs),
+            self._sp_text,
+        )
+
     def _row(
         self, now: float, mission_t: float, st: VehicleState | None, link_ok: bool
     ) -> FlightRow:
+        """This tick's log row (the reference of :meth:`_row_head`)."""
         c = self.coordinator
         sp = self._last_setpoint
         kw: dict[str, Any] = {}
@@ -881,3 +963,32 @@ class Agent:
         if self.log is not None:
             self.log.summary = {**self.summary(), **(extra or {})}
             self.log.close()
+
+
+_NEIGHBOURS_TEXT: dict[tuple[int, ...], str] = {}
+
+
+def _neighbours_text(ids: tuple[int, ...]) -> str:
+    """``{2;5}``: the ``neighbours`` column of a log row (cached per set of ids)."""
+    text = _NEIGHBOURS_TEXT.get(ids)
+    if text is None:
+        text = _NEIGHBOURS_TEXT[ids] = "{" + ";".join(map(str, ids)) + "}"
+    return text
+
+
+def _setpoint_values(sp: PositionTarget | AttitudeTarget | None) -> tuple[float, ...]:
+    """The setpoint columns of a log row (``FlightRow``'s ``sp_*`` fields; NaN: not given)."""
+    nan = math.nan
+    if isinstance(sp, PositionTarget):
+        yaw = sp.yaw_rad if sp.yaw_rad is not None else nan
+        return (
+            *(sp.position_ned_m or _NAN3),
+            *(sp.velocity_ned_m_s or _NAN3),
+            *(sp.accel_ned_m_s2 or _NAN3),
+            yaw,
+            *_NAN3,
+            nan,
+        )
+    if isinstance(sp, AttitudeTarget):
+        return (*_NAN3, *_NAN3, *_NAN3, nan, *(sp.body_rates_rad_s or _NAN3), sp.thrust)
+    return (*_NAN3, *_NAN3, *_NAN3, nan, *_NAN3, nan)

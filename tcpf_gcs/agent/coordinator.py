@@ -160,7 +160,7 @@ class LinkEmulator:
             return
         stats.received += 1
         stats.latency_s.append(arrived_mission_s - sent_mission_s)
-        cfg = self.settings_for(sender)
+        cfg = self._settings.get(sender, self._default)
         delay = cfg.delay_s
         if cfg.jitter_s > 0.0:
             delay += max(0.0, self._rng_for(sender).gauss(0.0, cfg.jitter_s))
@@ -180,13 +180,14 @@ class LinkEmulator:
         while self._pending and self._pending[0][0] <= now_mission_s:
             due.append(heapq.heappop(self._pending)[2])
         out = []
+        is_active = self.schedule.is_active
         for s in due:
             stats = self.stats[s.sender]
             t = s.delivered_mission_s
-            if t < 0.0 or not self.schedule.is_active(self.me, s.sender, t):
+            if t < 0.0 or not is_active(self.me, s.sender, t):
                 stats.dropped_by_schedule += 1
                 continue
-            loss = self.settings_for(s.sender).loss
+            loss = self._settings.get(s.sender, self._default).loss
             if loss > 0.0 and self._rng_for(s.sender).random() < loss:
                 stats.dropped_by_loss += 1
                 continue
@@ -225,43 +226,134 @@ class Coordinator:
             if cur is None or s.sent_mission_s >= cur.sent_mission_s:
                 self.latest[s.sender] = s
 
+    _flat_pace: tuple[PaceProfile, float, float, float] | None = field(
+        default=None, init=False, repr=False
+    )
+    """(profile, from, until, rate): γ̇_d(t) = rate for from ≤ t < until (:meth:`_pace_rates`)."""
+    last_used: tuple[int, ...] = field(default=(), init=False)
+    """Neighbours whose γ entered the law during the latest :meth:`advance`, sorted (the same
+    as ``neighbours_used_since(t)`` with t the mission time that advance started from)."""
+
     def _neighbour_terms(
         self, t_mid: float, stats: dict[int, LinkStats] | None
-    ) -> list[tuple[float, float, float]]:
-        """(γ_j, γ̇_j, t_j) of the neighbours usable on the step containing ``t_mid``."""
+    ) -> tuple[list[tuple[float, float, float]], list[int]]:
+        """(γ_j, γ̇_j, t_j) of the neighbours usable on the step containing ``t_mid``, and
+        their ids (sorted)."""
         out = []
-        for j in self.schedule.graph_at(t_mid).neighbours(self.me):
-            s = self.latest.get(j)
+        ids = []
+        latest = self.latest
+        for j in self.schedule.neighbours_at(self.me, t_mid):
+            s = latest.get(j)
             if s is None:  # not heard yet
                 continue
-            if t_mid - s.sent_mission_s > self.stale_timeout_s:
+            age = t_mid - s.sent_mission_s
+            if age > self.stale_timeout_s:
                 if stats is not None:
                     stats[j].stale += 1
                 continue
             if stats is not None:
-                stats[j].used += 1
-                stats[j].age_at_use_s.append(t_mid - s.sent_mission_s)
+                sj = stats[j]
+                sj.used += 1
+                sj.age_at_use_s.append(age)
             self.used_at[j] = t_mid
             rate = s.gamma_dot if self.extrapolate else 0.0
             out.append((s.gamma, rate, s.sent_mission_s))
-        return out
+            ids.append(j)
+        return out, ids
 
     def advance(self, t_s: float, alpha: float, stats: dict[int, LinkStats] | None = None) -> None:
         """Integrate from :attr:`t_s` to ``t_s`` (mission time), steps cut at switches."""
         t = self.t_s
         if t_s <= t:
+            self.last_used = ()
             return
+        used: list[int] = []
+        next_switch = self.schedule.next_switch_after_s
         while t < t_s - 1e-12:
-            t1 = min(t_s, t + self.max_step_s, self.schedule.next_switch_after_s(t))
+            t1 = min(t_s, t + self.max_step_s, next_switch(t))
             if t1 <= t + 1e-12:  # float rounding at a switch: step past it
                 t1 = min(t_s, t + self.max_step_s)
-            self._rk4(t, t1, alpha, self._neighbour_terms(0.5 * (t + t1), stats))
+            nbrs, ids = self._neighbour_terms(0.5 * (t + t1), stats)
+            self._rk4(t, t1, alpha, nbrs)
+            if ids:
+                used = ids if not used else sorted(set(used).union(ids))
             t = t1
         self.t_s = t_s
+        self.last_used = tuple(used)
 
     def _rk4(
         self, t0: float, t1: float, alpha: float, nbrs: list[tuple[float, float, float]]
     ) -> None:
+        """One RK4 step of the law on [t0, t1] with the neighbour set held.
+
+        The law is :func:`~tcpf_gcs.coordination.coordination_accel` with the coupling
+        Σ_j (γ − γ_j(t)), γ_j(t) = γ_j + γ̇_j·(t − t_j), written out with the same operations
+        in the same order (so the same floats) as :meth:`_rk4_reference`, which
+        ``tests/agent/test_tick_equivalence.py`` compares it with. Only what does not depend
+        on the stage state is computed once per distinct stage time (t0, the midpoint, t1):
+        γ̇_d and the neighbours' extrapolated γ_j(t).
+        """
+        h = t1 - t0
+        h2 = h / 2
+        tm = t0 + h2
+        neg_b, a_gain = -self.gains.b, self.gains.a
+        r0, rm, r1 = self._pace_rates(t0, tm, t1)
+        x0 = [gj + rj * (t0 - tj) for gj, rj, tj in nbrs]
+        xm = [gj + rj * (tm - tj) for gj, rj, tj in nbrs]
+        x1 = [gj + rj * (t1 - tj) for gj, rj, tj in nbrs]
+        g, gd = self.gamma, self.gamma_dot
+        # a1 = acc(t0, g, gd)
+        c = 0.0
+        for x in x0:
+            c += g - x
+        a1 = neg_b * (gd - r0) - a_gain * c + alpha
+        # a2 = acc(tm, g + h/2·gd, gd + h/2·a1)
+        g2, gd2 = g + h2 * gd, gd + h2 * a1
+        c = 0.0
+        for x in xm:
+            c += g2 - x
+        a2 = neg_b * (gd2 - rm) - a_gain * c + alpha
+        # a3 = acc(tm, g + h/2·(gd + h/2·a1), gd + h/2·a2)
+        g3, gd3 = g + h2 * (gd + h2 * a1), gd + h2 * a2
+        c = 0.0
+        for x in xm:
+            c += g3 - x
+        a3 = neg_b * (gd3 - rm) - a_gain * c + alpha
+        # a4 = acc(t1, g + h·(gd + h/2·a2), gd + h·a3)
+        g4, gd4 = g + h * (gd + h2 * a2), gd + h * a3
+        c = 0.0
+        for x in x1:
+            c += g4 - x
+        a4 = neg_b * (gd4 - r1) - a_gain * c + alpha
+        # RK4 on (γ, γ̇): k_x = velocities, k_v = accelerations.
+        kx1, kx2, kx3, kx4 = gd, gd + h2 * a1, gd + h2 * a2, gd + h * a3
+        g = self.gamma = g + h / 6 * (kx1 + 2 * kx2 + 2 * kx3 + kx4)
+        gd = self.gamma_dot = gd + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        # γ̈ at the end of the step: acc(t1, γ, γ̇)
+        c = 0.0
+        for x in x1:
+            c += g - x
+        self.gamma_ddot = neg_b * (gd - r1) - a_gain * c + alpha
+
+    def _pace_rates(self, t0: float, tm: float, t1: float) -> tuple[float, float, float]:
+        """γ̇_d at t0 ≤ tm ≤ t1: ``pace.rate`` at each, or once while a flat piece of the
+        profile holds them all (the piece found at the last call is remembered)."""
+        pace = self.pace
+        flat = self._flat_pace
+        if flat is not None and flat[0] is pace and flat[1] <= t0 and t1 < flat[2]:
+            r = flat[3]
+            return r, r, r
+        r0 = pace.rate(t0)
+        until = pace.flat_until(t0)
+        if t1 < until:
+            self._flat_pace = (pace, t0, until, r0)
+            return r0, r0, r0
+        return r0, pace.rate(tm), pace.rate(t1)
+
+    def _rk4_reference(
+        self, t0: float, t1: float, alpha: float, nbrs: list[tuple[float, float, float]]
+    ) -> None:
+        """The plain RK4 step that :meth:`_rk4` reproduces (kept for the equivalence test)."""
         h = t1 - t0
         gains, pace = self.gains, self.pace
 
@@ -278,7 +370,6 @@ class Coordinator:
         a3 = acc(t0 + h / 2, g3, gd3)
         g4, gd4 = g + h * (gd + h / 2 * a2), gd + h * a3
         a4 = acc(t1, g4, gd4)
-        # RK4 on (γ, γ̇): k_x = velocities, k_v = accelerations.
         kx1, kx2, kx3, kx4 = gd, gd + h / 2 * a1, gd + h / 2 * a2, gd + h * a3
         self.gamma = g + h / 6 * (kx1 + 2 * kx2 + 2 * kx3 + kx4)
         self.gamma_dot = gd + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)

@@ -47,21 +47,52 @@ class DirectLink(VehicleLink):
         """``False``: the link is cut (nothing arrives, nothing is delivered)."""
 
     def poll(self, now_s: float) -> None:
-        v = self.vehicle
         if not self.connected:
             for ticket in self._take_submitted():
                 name = ticket.command.value
                 msg = f"vehicle {self.vehicle_id}: {name} failed: no COMMAND_ACK (link cut)"
                 ticket.complete(CommandResult(False, None, msg))
             return
-        for ticket in self._take_submitted():
-            result = self._execute(ticket.command, ticket.argument)
-            ok = result == MavResult.ACCEPTED
-            name = ticket.command.value
-            msg = f"vehicle {self.vehicle_id}: {name} {'accepted' if ok else result.name}"
-            ticket.complete(CommandResult(ok, int(result), msg))
-        view = v.telemetry_view()
-        self._state = VehicleState(
+        if not self._submitted.empty():
+            for ticket in self._take_submitted():
+                result = self._execute(ticket.command, ticket.argument)
+                ok = result == MavResult.ACCEPTED
+                name = ticket.command.value
+                msg = f"vehicle {self.vehicle_id}: {name} {'accepted' if ok else result.name}"
+                ticket.complete(CommandResult(ok, int(result), msg))
+        self._state = self._read_state(now_s)
+
+    def _read_state(self, now_s: float) -> VehicleState:
+        """The vehicle's state now, read from its public attributes.
+
+        The fields :meth:`SimVehicle.telemetry_view` would give (without building the view,
+        whose other fields the agent does not use); ``tests/agent/test_tick_equivalence.py``
+        checks it against :meth:`_state_from_view`.
+        """
+        v = self.vehicle
+        x = v.flat_state
+        ap = v.autopilot
+        mode = ap.mode
+        return VehicleState(
+            received_s=now_s,
+            position_time_s=now_s,
+            position_ned_m=(x[0], x[1], x[2]),
+            velocity_ned_m_s=(x[3], x[4], x[5]),
+            q_wxyz=(x[6], x[7], x[8], x[9]),
+            armed=ap.armed,
+            custom_mode=int(mode),
+            mode=_MODE_NAMES.get(mode) or str(mode),
+            in_offboard=mode == FlightMode.OFFBOARD,
+            landed_state=int(ap.landed_state),
+            battery_pct=100.0 * v.battery.remaining,
+            ekf_origin=v.ekf_origin,
+            home=v.home,
+        )
+
+    def _state_from_view(self, now_s: float) -> VehicleState:
+        """The reference of :meth:`_read_state`: the state built from the telemetry view."""
+        view = self.vehicle.telemetry_view()
+        return VehicleState(
             received_s=now_s,
             position_time_s=now_s,
             position_ned_m=view.position_ned_m,

@@ -17,11 +17,20 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-__all__ = ["COLUMNS", "FlightLog", "FlightRow"]
+__all__ = [
+    "COLUMNS",
+    "SETPOINT_COLUMNS",
+    "FlightLog",
+    "FlightRow",
+    "format_fast_row",
+    "format_row",
+    "format_setpoint_columns",
+]
 
 COLUMNS: tuple[str, ...] = (
     "t_s",  # agent clock (monotonic, s since the agent started)
@@ -69,14 +78,40 @@ NAN = math.nan
 
 _TEXT_COLUMNS = {"phase", "mode", "neighbours"}
 _INT_COLUMNS = {"armed", "link_ok"}
-_ROW_FORMAT = (
-    ",".join(
-        "%s" if c in _TEXT_COLUMNS else "%d" if c in _INT_COLUMNS else "%.12g" for c in COLUMNS
+
+
+def _format_of(columns: tuple[str, ...]) -> str:
+    return ",".join(
+        "%s" if c in _TEXT_COLUMNS else "%d" if c in _INT_COLUMNS else "%.12g" for c in columns
     )
-    + "\n"
-)
+
+
+SETPOINT_COLUMNS: tuple[str, ...] = COLUMNS[COLUMNS.index("sp_pos_n_m") :]
+"""The last columns of a row: the setpoint last sent (they change at the control rate)."""
+
+_HEAD_FORMAT = _format_of(COLUMNS[: -len(SETPOINT_COLUMNS)])
+_SETPOINT_FORMAT = _format_of(SETPOINT_COLUMNS)
+_ROW_FORMAT = _HEAD_FORMAT + "," + _SETPOINT_FORMAT + "\n"
 """One row: 12 significant digits (γ to 1e-11 s, positions to 1e-10 m at 150 m), no quoting
 needed (text fields hold no commas), three times faster than ``csv.writer`` with ``repr``."""
+_FAST_FORMAT = _HEAD_FORMAT + ",%s\n"
+"""A row whose setpoint columns were formatted once per setpoint (:meth:`FlightLog.write_fast`)."""
+
+
+def format_row(row: FlightRow) -> str:
+    """One line of ``flight.csv`` (with its newline)."""
+    return _ROW_FORMAT % tuple(row.values())
+
+
+def format_fast_row(head: tuple[Any, ...]) -> str:
+    """The line :meth:`FlightLog.write_fast` writes for ``head`` (see there)."""
+    return _FAST_FORMAT % head
+
+
+def format_setpoint_columns(values: Sequence[float]) -> str:
+    """The text of the :data:`SETPOINT_COLUMNS` of a row (what :meth:`FlightLog.write_fast`
+    takes): the agent formats it once per setpoint sent, not once per row."""
+    return _SETPOINT_FORMAT % tuple(values)
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,7 +174,9 @@ class FlightRow:
 class FlightLog:
     """Writes one vehicle's ``flight.csv`` and, on :meth:`close`, its ``summary.json``."""
 
-    def __init__(self, directory: Path | str, flush_every: int = 100) -> None:
+    def __init__(
+        self, directory: Path | str, flush_every: int = 100, *, refresh_summary: bool = True
+    ) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         path = self.directory / "flight.csv"
@@ -149,8 +186,14 @@ class FlightLog:
         if not resume:
             self._file.write(",".join(COLUMNS) + "\n")
         self._rows = 0
+        self._lines: list[str] = []  # rows since the last flush
         self._flush_every = flush_every
+        self._refresh_summary = refresh_summary
+        self._summary_written: dict[str, Any] | None = None
         self.summary: dict[str, Any] = {}
+        """What ``summary.json`` holds: rewritten (atomically) with the flushes while it is a
+        new object (unless ``refresh_summary=False``: the lockstep harness, which cannot
+        crash half-way through, writes it on :meth:`close` only), and on :meth:`close`."""
 
     @property
     def tlog_path(self) -> Path:
@@ -159,11 +202,31 @@ class FlightLog:
 
     def write(self, row: FlightRow) -> None:
         """Append one row (flushed every ``flush_every`` rows)."""
-        self._file.write(_ROW_FORMAT % tuple(row.values()))
+        self._lines.append(_ROW_FORMAT % tuple(row.values()))
+        self._count_row()
+
+    def write_fast(self, head: tuple[Any, ...]) -> None:
+        """Append one row given as the values of the columns before :data:`SETPOINT_COLUMNS`
+        (as :meth:`FlightRow.values` gives them) followed by the text of the setpoint columns
+        (:func:`format_setpoint_columns`): the same text as :meth:`write`, for the agent's
+        tick (``tests/agent/test_tick_equivalence.py`` compares the two)."""
+        self._lines.append(_FAST_FORMAT % head)
+        self._count_row()
+
+    def _count_row(self) -> None:
         self._rows += 1
         if self._rows % self._flush_every == 0:
-            self._file.flush()
-            self.write_summary()
+            self.flush()
+            if self._refresh_summary and self.summary is not self._summary_written:
+                self.write_summary()
+
+    def flush(self) -> None:
+        """Write the rows kept since the last flush to ``flight.csv`` (one write, not one per
+        row) and flush the file."""
+        if self._lines:
+            self._file.write("".join(self._lines))
+            self._lines.clear()
+        self._file.flush()
 
     def write_summary(self) -> None:
         """(Re)write ``summary.json`` from :attr:`summary` (atomically)."""
@@ -171,9 +234,11 @@ class FlightLog:
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.summary, indent=2, default=str), encoding="utf-8")
         tmp.replace(path)
+        self._summary_written = self.summary
 
     def close(self) -> None:
         """Flush and close; write the summary."""
         if not self._file.closed:
+            self.flush()
             self._file.close()
             self.write_summary()

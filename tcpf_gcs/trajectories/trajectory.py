@@ -18,6 +18,7 @@ as the lockstep harness does every step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -28,9 +29,14 @@ from tcpf_gcs.scenario import TrajectoryConfig
 from tcpf_gcs.trajectories import bernstein
 from tcpf_gcs.trajectories.bezier import BezierCurve
 
-__all__ = ["DesiredState", "FleetState", "FleetTrajectories", "Trajectory"]
+__all__ = ["DesiredState", "FleetState", "FleetTrajectories", "Trajectory", "horner_bernstein3"]
 
 FloatArray = NDArray[np.float64]
+
+Vec3 = tuple[float, float, float]
+
+_HornerTable = tuple[tuple[Vec3, ...], tuple[Vec3, ...]]
+"""(C(n,k)·P_k for k = 0..n, the same reversed) as Python floats: :func:`horner_bernstein3`."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +72,53 @@ def _stacked_derivatives(curve: BezierCurve, degree: int) -> FloatArray:
     return np.ascontiguousarray(np.concatenate(cols, axis=1))
 
 
+def _horner_table(control_points: FloatArray) -> _HornerTable:
+    """The table of :func:`horner_bernstein3` for control points of shape (n + 1, 3)."""
+    n = control_points.shape[0] - 1
+    rows = tuple(
+        (
+            math.comb(n, k) * float(control_points[k, 0]),
+            math.comb(n, k) * float(control_points[k, 1]),
+            math.comb(n, k) * float(control_points[k, 2]),
+        )
+        for k in range(n + 1)
+    )
+    return rows, rows[::-1]
+
+
+def horner_bernstein3(table: _HornerTable, s: float) -> Vec3:
+    """Σ_k C(n,k)·P_k·s^k·(1 − s)^(n−k) at one parameter ``s``, on Python floats (no numpy).
+
+    The scalar fast path of :func:`~tcpf_gcs.trajectories.bernstein.evaluate` for a curve in
+    R³ (tested against it in ``tests/trajectories/test_scalar_evaluation.py``): Horner's rule
+    in u = s/(1 − s) times (1 − s)^n for s ≤ 1/2, in u = (1 − s)/s times s^n above, so that
+    |u| ≤ 1 and the evaluation is as well conditioned as the Bernstein form (the split
+    Volk–Schumaker scheme). ``s = 0`` and ``s = 1`` give the end control points exactly.
+
+    Parameters
+    ----------
+    table
+        ``(rows, reversed rows)`` with ``rows[k] = C(n, k)·P_k`` (:func:`_horner_table`).
+    s
+        The normalised parameter.
+    """
+    rows, rows_rev = table
+    if s <= 0.5:
+        r = 1.0 - s
+        u, w, it = s / r, r ** (len(rows) - 1), rows_rev
+    else:
+        u, w, it = (1.0 - s) / s, s ** (len(rows) - 1), rows
+    x = y = z = 0.0
+    for cx, cy, cz in it:
+        x = x * u + cx
+        y = y * u + cy
+        z = z * u + cz
+    return (x * w, y * w, z * w)
+
+
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
 class Trajectory:
     """A desired trajectory p_d: [0, t_f] → R³ (ENU, m), a Bézier curve of any degree.
 
@@ -85,6 +138,8 @@ class Trajectory:
         "_binom",
         "_curve",
         "_derivs",
+        "_ends",
+        "_horner",
         "_idx",
         "_idx_rev",
         "_stacked",
@@ -104,6 +159,17 @@ class Trajectory:
         self._binom = bernstein.binomials(n)
         self._idx = np.arange(n + 1, dtype=np.float64)
         self._idx_rev = self._idx[::-1].copy()
+        # Scalar path (state_floats): p, ṗ, p̈ at their own degrees n, n − 1, n − 2.
+        self._horner = (
+            _horner_table(curve.control_points),
+            _horner_table(self._derivs[0].control_points),
+            _horner_table(self._derivs[1].control_points),
+        )
+        cp = curve.control_points
+        self._ends: tuple[Vec3, Vec3] = (
+            (float(cp[0, 0]), float(cp[0, 1]), float(cp[0, 2])),
+            (float(cp[-1, 0]), float(cp[-1, 1]), float(cp[-1, 2])),
+        )
 
     @classmethod
     def from_config(cls, cfg: TrajectoryConfig, t_f_s: float) -> Trajectory:
@@ -189,6 +255,20 @@ class Trajectory:
         b = self._binom * np.power(s, self._idx) * np.power(1.0 - s, self._idx_rev)
         out = b @ self._stacked
         return DesiredState(out[0:3], out[3:6], out[6:9])
+
+    def state_floats(self, t_d: float) -> tuple[Vec3, Vec3, Vec3]:
+        """(p_d, ṗ_d, p̈_d) at one virtual time as tuples of Python floats: the agent's call.
+
+        The same values as :meth:`state` (to rounding, ~1e-13 m; tested against it) with the
+        same rules outside [0, t_f], in about a third of its time: :func:`horner_bernstein3` on
+        each curve at its own degree instead of small-array numpy calls.
+        """
+        t = float(t_d)
+        if t < 0.0 or t > self._t_f:
+            return self._ends[0 if t < 0.0 else 1], _ZERO3, _ZERO3
+        s = t / self._t_f
+        hp, hv, ha = self._horner
+        return horner_bernstein3(hp, s), horner_bernstein3(hv, s), horner_bernstein3(ha, s)
 
     def length_m(self, tol_m: float = 1e-6) -> float:
         """Arc length of the path, m (adaptive quadrature to ``tol_m``)."""
