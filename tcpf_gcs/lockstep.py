@@ -30,7 +30,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from sim_vehicles.px4 import FlightMode
 from sim_vehicles.vehicle import SimVehicle
@@ -45,14 +45,17 @@ from tcpf_gcs.wire import Command, Event, Reply
 __all__ = ["InProcessBus", "LockstepResult", "run_lockstep"]
 
 
-@dataclass(frozen=True, slots=True)
-class _Header:
+class _Header(NamedTuple):
+    """The part of a Zenoh message header that agents read (a tuple: cheap to make, ~2 per
+    agent tick)."""
+
     sender_id: int
     mission_time_s: float
 
 
-@dataclass(frozen=True, slots=True)
-class _Received:
+class _Received(NamedTuple):
+    """A delivered message, as :class:`~tcpf_gcs.zenoh_transport.FleetSession` hands it over."""
+
     header: _Header
     body: Any
     received_s: float

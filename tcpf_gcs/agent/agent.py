@@ -96,6 +96,11 @@ _MAX_PREDICTION_S = 0.25
 feedback, no e_PF), long before the link counts as lost."""
 
 _FLYING = (Phase.PREPARING, Phase.READY, Phase.RUNNING, Phase.ARRIVED)
+# Phases as module constants for the tick (an enum member lookup costs ~0.2 µs on 3.11).
+_IDLE = Phase.IDLE
+_PREPARING = Phase.PREPARING
+_TO_START = (Phase.PREPARING, Phase.READY)
+_COORDINATING = (Phase.RUNNING, Phase.ARRIVED)
 _PHASE_NAMES = {p: p.name for p in Phase}
 _NAN3 = (math.nan, math.nan, math.nan)
 _HANDOVER = {
@@ -321,7 +326,7 @@ class Agent:
         if self._airborne_at_boot is None and st is not None and link_ok:
             self._airborne_at_boot = st.armed and st.landed_state == int(LandedState.IN_AIR)
         if (
-            self.phase == Phase.IDLE
+            self.phase == _IDLE
             and self.t0_ns is None
             and self.config.rejoin
             and (self._airborne_at_boot)
@@ -332,9 +337,9 @@ class Agent:
             self._rejoin_offboard(st, now)
         else:
             self._watch_mode(st, now, link_ok)
-        if self.phase in (Phase.PREPARING, Phase.READY) and mission_t >= 0.0:
+        if self.phase in _TO_START and mission_t >= 0.0:
             self._start_running()
-        if self.coordinator is not None and self.phase in (Phase.RUNNING, Phase.ARRIVED):
+        if self.coordinator is not None and self.phase in _COORDINATING:
             # Fresh mission time: γ is published for the instant it is computed for.
             mission_t = self.mission_time()  # (also the time logged for this tick)
             if not link_ok:
@@ -343,7 +348,7 @@ class Agent:
                 self._resume(now, mission_t)
             if not self._suspended:
                 self._coordinate(mission_t)
-        if self.phase == Phase.PREPARING:
+        if self.phase == _PREPARING:
             self._prepare(st, now)
         if self.phase in _FLYING and not self._suspended and self._tick % self._control_every == 0:
             self._send_setpoint(st, now)
@@ -571,7 +576,7 @@ class Agent:
             return
         sp: PositionTarget | AttitudeTarget
         c = self.coordinator
-        if c is None or self.phase in (Phase.PREPARING, Phase.READY):
+        if c is None or self.phase in _TO_START:
             sp = PositionTarget(
                 position_ned_m=self._start_ned(),
                 velocity_ned_m_s=(0.0, 0.0, 0.0),
@@ -626,7 +631,7 @@ class Agent:
         """Notice the autopilot leaving OFFBOARD; recover after a link loss, else hand over."""
         if st is None or not link_ok:
             return
-        if self.phase not in _FLYING or self.phase == Phase.PREPARING:
+        if self.phase not in _FLYING or self.phase == _PREPARING:
             self._was_offboard = st.in_offboard
             return
         # Back from an outage: the vehicle holds in its failsafe, and its last HEARTBEAT (1 Hz)

@@ -45,6 +45,8 @@ class DirectLink(VehicleLink):
         self._state: VehicleState | None = None
         self.connected = True
         """``False``: the link is cut (nothing arrives, nothing is delivered)."""
+        self._mode: FlightMode | None = None
+        self._mode_fields: tuple[int, str, bool] = (0, "", False)
 
     def poll(self, now_s: float) -> None:
         if not self.connected:
@@ -73,6 +75,14 @@ class DirectLink(VehicleLink):
         x = v.flat_state
         ap = v.autopilot
         mode = ap.mode
+        if mode is not self._mode:  # (custom_mode, name, in_offboard) change with the mode only
+            self._mode = mode
+            self._mode_fields = (
+                int(mode),
+                _MODE_NAMES.get(mode) or str(mode),
+                mode == FlightMode.OFFBOARD,
+            )
+        custom_mode, name, in_offboard = self._mode_fields
         return VehicleState(
             received_s=now_s,
             position_time_s=now_s,
@@ -80,9 +90,9 @@ class DirectLink(VehicleLink):
             velocity_ned_m_s=(x[3], x[4], x[5]),
             q_wxyz=(x[6], x[7], x[8], x[9]),
             armed=ap.armed,
-            custom_mode=int(mode),
-            mode=_MODE_NAMES.get(mode) or str(mode),
-            in_offboard=mode == FlightMode.OFFBOARD,
+            custom_mode=custom_mode,
+            mode=name,
+            in_offboard=in_offboard,
             landed_state=int(ap.landed_state),
             battery_pct=100.0 * v.battery.remaining,
             ekf_origin=v.ekf_origin,
