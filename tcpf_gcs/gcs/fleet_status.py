@@ -241,8 +241,11 @@ class WatchSettings:
     """The coordination error is *growing* if it is ``growth_factor`` times its minimum over
     this window ..."""
     growth_factor: float = 2.0
-    growth_min_s: float = 0.02
-    """... and larger than this (so that noise around zero is not a warning), s."""
+    growth_min_fraction: float = 0.9
+    """... and above this fraction of ``coord_error_s``: an early warning that the threshold is
+    near, not a report of the start-up transient every fleet flies through (its initial
+    path-following errors spread γ; the paper fleet's peaks at ~71 ms, twenty times its value
+    at the start, then decays; 90 ms is 27 % above that)."""
     battery_low_pct: float = 20.0
 
 
@@ -316,7 +319,7 @@ class FleetWatch:
                     )
                 )
             low = min(e for _, e in hist)
-            if err > s.growth_min_s and err > s.growth_factor * low:
+            if err > s.growth_min_fraction * s.coord_error_s and err > s.growth_factor * low:
                 out.append(
                     FleetWarning(
                         ("growing", 0),

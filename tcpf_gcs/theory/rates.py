@@ -82,6 +82,10 @@ def monodromy(schedule: Schedule, a: float, b: float, *, full: bool = False) -> 
     return Phi
 
 
+_MARGINAL = 1e-10
+"""|ρ − 1| (or |Re λ|) at or below which the dominant mode is the marginal one, rounding apart."""
+
+
 @dataclass(frozen=True)
 class ExactRate:
     """Exact asymptotic decay of ‖ξ_TC‖ (ᾱ = 0, constant γ̇_d)."""
@@ -106,6 +110,9 @@ def exact_rate(schedule: Schedule, a: float, b: float) -> ExactRate:
 
     Periodic schedules: −ln ρ(Φ)/P from the one-period monodromy Φ. Finite schedules: the tail
     graph's −max Re λ(A_tail). A rate ≤ 0 means the coordination error does not converge.
+    A ρ within ``_MARGINAL`` of 1 (a Re λ within ``_MARGINAL`` of 0) is the marginal case of a
+    network without a spanning tree, whose reduced dynamics keep an eigenvalue 1 (0) exactly:
+    its rate is reported as exactly 0, not as the ±1e-14 of rounding.
     """
     if schedule.n < 2:
         raise ValueError("coordination needs at least 2 vehicles")
@@ -115,13 +122,16 @@ def exact_rate(schedule: Schedule, a: float, b: float) -> ExactRate:
         k = int(np.argmax(np.abs(eig)))
         rho = float(abs(eig[k]))
         P = float(schedule.period_s)
+        if abs(rho - 1.0) <= _MARGINAL:
+            return ExactRate(0.0, 1.0, P, complex(eig[k]))
         rate = -math.log(rho) / P if rho > 0 else math.inf
         return ExactRate(rate, rho, P, complex(eig[k]))
     assert schedule.tail is not None
     A = error_dynamics_matrix(laplacian(schedule.tail.edges, schedule.index), a, b)
     eig = np.linalg.eigvals(A)
     k = int(np.argmax(eig.real))
-    return ExactRate(float(-eig[k].real), None, None, complex(eig[k]))
+    re = float(eig[k].real)
+    return ExactRate(0.0 if abs(re) <= _MARGINAL else -re, None, None, complex(eig[k]))
 
 
 @dataclass(frozen=True)

@@ -122,12 +122,48 @@ def test_watch_warns_when_the_error_grows_or_exceeds_the_threshold() -> None:
 
     keys = [{w.key for w in watch.update(rows(e, t), t)} for t, e in enumerate((0.01, 0.012))]
     assert keys == [set(), set()]
-    assert {w.key for w in watch.update(rows(0.05, 2.0), 2.0)} == {("growing", 0)}
+    # 7× in 2 s but below 90 % of the threshold: not yet a warning.
+    assert {w.key for w in watch.update(rows(0.085, 2.0), 2.0)} == set()
+    assert {w.key for w in watch.update(rows(0.095, 2.5), 2.5)} == {("growing", 0)}
     assert {w.key for w in watch.update(rows(0.2, 3.0), 3.0)} == {("growing", 0), ("coord", 0)}
-    # Steady at 50 ms for longer than the window: no longer "growing", and under threshold.
+    # Steady at 95 ms for longer than the window: no longer "growing", and under threshold.
     for t in (7.0, 8.0, 11.0):
-        last = {w.key for w in watch.update(rows(0.05, t), t)}
+        last = {w.key for w in watch.update(rows(0.095, t), t)}
     assert last == set()
+
+
+def test_a_nominal_paper_flight_raises_no_coordination_warning(tmp_path) -> None:
+    # The γ of every vehicle of a lockstep paper flight, replayed through the watch at the
+    # GCS's 5 Hz: the start-up transient is no warning.
+    import numpy as np
+
+    from tcpf_gcs.lockstep import run_lockstep
+    from tcpf_gcs.scenario import load_scenario
+
+    scenario = load_scenario("scenarios/paper_5quad.toml")
+    run_lockstep(scenario, tmp_path)
+    logs = {
+        v: np.genfromtxt(
+            tmp_path / "vehicles" / str(v) / "flight.csv",
+            delimiter=",",
+            names=True,
+            dtype=None,
+            encoding="utf-8",
+        )
+        for v in scenario.vehicle_ids
+    }
+    watch = FleetWatch(WatchSettings())
+    peak, warnings = 0.0, set()
+    for t in np.arange(0.0, scenario.mission.t_f_s, 0.2):
+        snaps = {}
+        for v, d in logs.items():
+            k = int(np.searchsorted(d["t_mission_s"], t))
+            snaps[v] = _snap(v, _telem(float(d["gamma"][k]), float(d["gamma_dot"][k])), t, t)
+        rows = build_rows(snaps, set(logs), t)
+        peak = max(peak, coordination_error_s(rows))
+        warnings |= {w.key for w in watch.update(rows, t)}
+    assert 0.03 < peak < WatchSettings().coord_error_s  # a real transient, under the threshold
+    assert warnings == set()
 
 
 def _render(renderable: object) -> str:

@@ -112,6 +112,12 @@ def test_finite_schedule_rate_is_the_tail_rate() -> None:
 def test_disconnected_network_does_not_converge() -> None:
     sched = Schedule.from_edge_lists([1, 2, 3], [([(2, 1)], Fraction(1, 10))])
     r = exact_rate(sched, 1.0, 2.0)
-    assert r.rate_per_s == pytest.approx(0.0, abs=1e-9)
+    # Exactly 0 (not the rounding of ρ = 1), so that time constants read as infinite.
+    assert r.rate_per_s == 0.0 and r.spectral_radius == 1.0
+    assert r.time_constant_s == float("inf")
+    tail = Schedule.from_edge_lists(
+        [1, 2, 3], [([(1, 2)], Fraction(1, 2))], periodic=False, tail=[(2, 1)]
+    )
+    assert exact_rate(tail, 1.0, 2.0).rate_per_s == 0.0
     with pytest.raises(ValueError, match="not unique"):
         consensus_weights(sched, 1.0, 2.0)
