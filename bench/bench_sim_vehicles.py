@@ -62,8 +62,7 @@ class _Fleet:
     def __init__(self, plan: PortPlan, count: int, extra: list[str]) -> None:
         self.plan = plan
         self.count = count
-        # PortPlan gives instance i >= 10 the offboard remote 14540 + i, which is the GCS
-        # port 14550 for i = 10 (PX4 SITL sends them all to 14549 instead): share sockets.
+        # One sink per distinct remote port (the GCS port is shared by every vehicle).
         by_port: dict[int, socket.socket] = {}
 
         def sink(port: int) -> socket.socket:

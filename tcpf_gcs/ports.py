@@ -9,6 +9,14 @@ offboard / API         ``14580 + i``   ``14540 + i`` (MAVSDK ``udpin://0.0.0.0:1
 GCS                    ``18570 + i``   ``14550`` (QGroundControl's default)
 =====================  ==============  ===========================================
 
+One deviation, for fleets of more than ten: ``14540 + i`` would be the GCS port 14550 at
+``i = 10``, the bridge's 14560 at ``i = 20`` and ``14580`` (instance 0's listen port) at
+``i = 40``. PX4 SITL sends the offboard link of every instance above 9 to 14549 instead, one
+port for all (a single MAVSDK tells them apart by system id); an agent per vehicle needs a
+port of its own, so instances ``i >= 10`` send to ``15540 + i`` (15550..15794), a block no
+other port of the plan uses. For PX4 SITL instances above 9, point their offboard link there
+(``mavlink start ... -o 15540+i``) or give the agents explicit URLs (``--external``).
+
 A :class:`PortPlan` may shift every port by ``offset`` so that several fleets (tests, CI jobs)
 share a host; :func:`find_free_plan` picks an offset whose ports are all free on loopback.
 """
@@ -71,6 +79,8 @@ class PortPlan:
     offset: int = 0
     offboard_listen_base: int = 14580
     offboard_remote_base: int = 14540
+    offboard_remote_high_base: int = 15540
+    """Base of the offboard remote port of instances 10 and above (see the module docstring)."""
     gcs_listen_base: int = 18570
     gcs_remote: int = 14550
     zenoh_base: int = 7447
@@ -83,7 +93,11 @@ class PortPlan:
         o = self.offset
         return VehiclePorts(
             offboard_listen=self.offboard_listen_base + o + instance,
-            offboard_remote=self.offboard_remote_base + o + instance,
+            offboard_remote=(
+                self.offboard_remote_base if instance < 10 else self.offboard_remote_high_base
+            )
+            + o
+            + instance,
             gcs_listen=self.gcs_listen_base + o + instance,
             gcs_remote=self.gcs_remote + o,
         )

@@ -22,6 +22,20 @@ def test_px4_sitl_ports() -> None:
         PortPlan().vehicle(255)
 
 
+def test_every_port_of_a_full_fleet_is_distinct() -> None:
+    # Instance 10 would send to the GCS port, 20 to the bridge, 40 to instance 0's listen port
+    # with PX4's 14540 + i; the plan moves instances >= 10 to their own block.
+    plan = PortPlan()
+    ports = [plan.vehicle(0).gcs_remote, plan.bridge(), plan.zenoh(0)]
+    for i in range(255):
+        vp = plan.vehicle(i)
+        ports += [vp.offboard_listen, vp.offboard_remote, vp.gcs_listen]
+    assert len(ports) == len(set(ports))
+    assert plan.vehicle(9).offboard_remote == 14549
+    assert plan.vehicle(10).offboard_remote == 15550
+    assert PortPlan(offset=300).vehicle(19).offboard_remote == 15859
+
+
 def test_taken_port_is_named() -> None:
     plan = find_free_plan(1)
     port = plan.vehicle(0).offboard_listen
