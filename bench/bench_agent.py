@@ -17,8 +17,20 @@ and flown for ``--fly-s`` seconds of mission time. From the agents' own summarie
   agent, as a share of one core.
 
 The baseline, measured in the same run: a raw Zenoh ping-pong between two processes (the same
-loopback router/client topology), one way = round trip / 2. The lockstep harness's wall time
-for the paper mission is measured too (target ≤ 2 s).
+loopback router/client topology), one way = round trip / 2.
+
+The lockstep harness's wall time for the paper mission (target ≤ 2 s), repeated
+(``--lockstep-repeats``, median reported), without logs (``run_lockstep(scenario)``, the target)
+and with the run directory written (``tcpf-gcs simulate``), split by the harness's own
+:class:`~tcpf_gcs.lockstep.RoundTiming` into physics, agent ticks and delivery; the agent-tick
+micro-benchmark is the mean wall time of one ``Agent.tick()`` in those runs. Its baseline, in
+the same script: the simulator alone, the same five vehicles stepped (hovering, no agents) for
+the same simulated time, so that the agents' share is a ratio of two measurements taken side
+by side on the same (shared) machine.
+
+The machine is described in the output (cores, CPU model, Python) with the 1-minute load
+average sampled every 2 s during each part: on a shared 2-core machine, jitter and latency
+percentiles depend on what else runs.
 """
 
 from __future__ import annotations
@@ -26,7 +38,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import statistics
+import threading
 import time
 from pathlib import Path
 
@@ -34,7 +48,7 @@ from bench.bench_zenoh import bench_raw_rtt
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import run_mission
-from tcpf_gcs.lockstep import run_lockstep
+from tcpf_gcs.lockstep import LockstepHarness, run_lockstep
 from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.scenario import load_scenario
 
@@ -43,6 +57,108 @@ SCENARIOS = {
     10: "scenarios/scale_10.toml",
     20: "scenarios/scale_20.toml",
 }
+
+
+class LoadSampler:
+    """The 1-minute load average, sampled every ``period_s`` in a thread, per named part."""
+
+    def __init__(self, period_s: float = 2.0) -> None:
+        self.period_s = period_s
+        self.samples: dict[str, list[float]] = {}
+        self._part = "start"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def part(self, name: str) -> None:
+        """Samples from now on belong to ``name``."""
+        self._part = name
+        self.samples.setdefault(name, []).append(os.getloadavg()[0])
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.samples.setdefault(self._part, []).append(os.getloadavg()[0])
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """min / mean / max load average per part."""
+        self._stop.set()
+        return {
+            k: {"min": min(v), "mean": statistics.fmean(v), "max": max(v)}
+            for k, v in self.samples.items()
+            if v
+        }
+
+
+def machine() -> dict[str, object]:
+    """Cores, CPU model, Python, date."""
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "nproc": os.cpu_count(),
+        "cpu_model": model,
+        "python": platform.python_version(),
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+    }
+
+
+def lockstep_runs(repeats: int, out: Path) -> dict[str, object]:
+    """The paper mission in the lockstep harness, ``repeats`` times without and with logs."""
+    sc = load_scenario(SCENARIOS[5])
+    result: dict[str, object] = {}
+    for label, run_dir in (("no logs", None), ("with logs", out / "lockstep_run")):
+        runs = []
+        for _ in range(repeats):
+            c0 = time.process_time()
+            r = run_lockstep(sc, run_dir)
+            cpu = time.process_time() - c0
+            tm = r.timing
+            assert tm is not None
+            runs.append(
+                {
+                    "wall_s": r.wall_s,
+                    "cpu_s": cpu,
+                    "sim_s": r.sim_s,
+                    "arrival_spread_s": r.arrival_spread_s,
+                    "physics_s": tm.physics_s,
+                    "agents_s": tm.agents_s,
+                    "bus_s": tm.bus_s,
+                    "agent_ticks": tm.agent_ticks,
+                    "tick_mean_us": tm.tick_mean_us,
+                }
+            )
+        result[label] = {
+            "runs": runs,
+            **{
+                f"{k}_median": statistics.median(x[k] for x in runs)
+                for k in ("wall_s", "cpu_s", "physics_s", "agents_s", "bus_s", "tick_mean_us")
+            },
+            "wall_s_min": min(x["wall_s"] for x in runs),
+            "tick_mean_us_min": min(x["tick_mean_us"] for x in runs),
+        }
+    sim_s = result["no logs"]["runs"][0]["sim_s"]  # type: ignore[index]
+    result["simulator only"] = simulator_only(sc, sim_s, repeats)
+    return result
+
+
+def simulator_only(sc: object, sim_s: float, repeats: int) -> dict[str, object]:
+    """The same vehicles as the lockstep harness builds, stepped without agents (hovering)."""
+    walls = []
+    for _ in range(repeats):
+        h = LockstepHarness(sc)  # type: ignore[arg-type]
+        vehicles = list(h.vehicles.values())
+        steps = round(sim_s / h.dt)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            for v in vehicles:
+                v.step()
+        walls.append(time.perf_counter() - t0)
+    return {"sim_s": sim_s, "wall_s_runs": walls, "wall_s_median": statistics.median(walls)}
 
 
 def _cpu_s(pid: int) -> float:
@@ -87,6 +203,7 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
     finally:
         L.down()
     lat_p50, lat_p99, age_p50, age_p99, late_p99, missed = [], [], [], [], [], []
+    tick_mean_us: list[float] = []
     for vid in L.scenario.vehicle_ids:
         s = json.loads((run_dir / "vehicles" / str(vid) / "summary.json").read_text())
         for link in s["links"].values():
@@ -98,6 +215,9 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
         loop = s.get("loop", {})
         late_p99.append(loop.get("lateness_p99_ms", float("nan")))
         missed.append(loop.get("missed_periods", 0))
+        # The host's tick duration is per period, for all the agents it hosts.
+        per_host = n if cohost_agents else 1
+        tick_mean_us.append(1e3 * loop.get("tick_mean_ms", float("nan")) / per_host)
     per_agent_cpu = sum(cpu.values()) / n
     return {
         "n": n,
@@ -110,6 +230,7 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
         "age_at_use_p99_ms": max(age_p99),
         "loop_lateness_p99_ms": max(late_p99),
         "loop_missed_periods": sum(missed),
+        "tick_mean_us": statistics.median(tick_mean_us),
         "cpu_per_agent_core_share": per_agent_cpu,
         "cpu_agent_processes": cpu,
     }
@@ -119,54 +240,79 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--fly-s", type=float, default=8.0, help="mission seconds flown")
     parser.add_argument("--quick", action="store_true", help="n = 5 only")
+    parser.add_argument("--lockstep-repeats", type=int, default=5)
+    parser.add_argument("--skip-sitl", action="store_true", help="the lockstep part only")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    load = LoadSampler()
+    host = machine()
 
-    plan = find_free_plan(1, start=9000, step=50)
-    raw = bench_raw_rtt(plan.zenoh(0))
-    baseline = {"raw_one_way_p50_ms": raw["p50_ms"] / 2, "raw_one_way_p99_ms": raw["p99_ms"] / 2}
-    sc = load_scenario(SCENARIOS[5])
-    lock = run_lockstep(sc, None)
-    lockstep = {
-        "wall_s": lock.wall_s,
-        "sim_s": lock.sim_s,
-        "real_time_factor": lock.sim_s / lock.wall_s,
-        "arrival_spread_s": lock.arrival_spread_s,
-    }
+    load.part("lockstep")
+    lockstep = lockstep_runs(args.lockstep_repeats, out)
 
-    sizes = [5] if args.quick else [5, 10, 20]
-    runs = [
-        fleet_run(n, cohost, args.fly_s, out / "agent_runs")
-        for n in sizes
-        for cohost in (False, True)
-    ]
+    baseline: dict[str, float] = {}
+    runs: list[dict[str, object]] = []
+    if not args.skip_sitl:
+        load.part("zenoh baseline")
+        plan = find_free_plan(1, start=9000, step=50)
+        raw = bench_raw_rtt(plan.zenoh(0))
+        baseline = {
+            "raw_one_way_p50_ms": raw["p50_ms"] / 2,
+            "raw_one_way_p99_ms": raw["p99_ms"] / 2,
+        }
+        sizes = [5] if args.quick else [5, 10, 20]
+        for n in sizes:
+            for cohost in (False, True):
+                load.part(f"sitl n={n} {'cohosted' if cohost else 'process per agent'}")
+                runs.append(fleet_run(n, cohost, args.fly_s, out / "agent_runs"))
+    loads = load.summary()
 
     print(
-        f"raw Zenoh one way: p50 {baseline['raw_one_way_p50_ms']:.3f} ms, "
-        f"p99 {baseline['raw_one_way_p99_ms']:.3f} ms"
+        f"machine: {host['nproc']} cores, {host['cpu_model']}, Python {host['python']}, "
+        f"{host['date']}"
     )
+    for part, la in loads.items():
+        print(f"  load average during {part}: {la['min']:.1f}–{la['max']:.1f}")
+    sim_only = lockstep["simulator only"]
+    for label in ("no logs", "with logs"):
+        r = lockstep[label]
+        print(
+            f"lockstep paper mission ({label}): wall median {r['wall_s_median']:.2f} s "
+            f"(min {r['wall_s_min']:.2f}), CPU {r['cpu_s_median']:.2f} s; physics "
+            f"{r['physics_s_median']:.2f} s, agents {r['agents_s_median']:.2f} s, delivery "
+            f"{r['bus_s_median']:.3f} s; {r['tick_mean_us_median']:.1f} µs per agent tick "
+            f"(min {r['tick_mean_us_min']:.1f})"
+        )
     print(
-        f"lockstep paper mission: {lockstep['wall_s']:.2f} s wall for {lockstep['sim_s']:.1f} s "
-        f"(×{lockstep['real_time_factor']:.1f} real time)"
+        f"simulator only (same vehicles, {sim_only['sim_s']:.1f} s simulated, no agents): "
+        f"{sim_only['wall_s_median']:.2f} s; lockstep/simulator-only "
+        f"{lockstep['no logs']['wall_s_median'] / sim_only['wall_s_median']:.2f}"
     )
-    print(
-        f"{'n':>3} {'agents':<18} {'lat p50':>8} {'lat p99':>8} {'p99/raw':>8} {'use p99':>8} "
-        f"{'jitter p99':>10} {'missed':>6} {'CPU/agent':>9} {'bring-up':>8}"
-    )
+    if baseline:
+        print(
+            f"raw Zenoh one way: p50 {baseline['raw_one_way_p50_ms']:.3f} ms, "
+            f"p99 {baseline['raw_one_way_p99_ms']:.3f} ms"
+        )
+        print(
+            f"{'n':>3} {'agents':<18} {'lat p50':>8} {'lat p99':>8} {'p99/raw':>8} "
+            f"{'use p99':>8} {'jitter p99':>10} {'missed':>6} {'CPU/agent':>9} {'tick':>7} "
+            f"{'bring-up':>8}"
+        )
     for r in runs:
         ratio = r["latency_p99_ms"] / baseline["raw_one_way_p99_ms"]
         print(
             f"{r['n']:>3} {r['agents']:<18} {r['latency_p50_ms']:8.3f} {r['latency_p99_ms']:8.3f} "
             f"{ratio:8.1f} {r['age_at_use_p99_ms']:8.2f} {r['loop_lateness_p99_ms']:10.2f} "
             f"{r['loop_missed_periods']:6d} {100 * r['cpu_per_agent_core_share']:8.1f}% "
-            f"{r['bring_up_s']:7.1f}s"
+            f"{r['tick_mean_us']:5.0f}µs {r['bring_up_s']:7.1f}s"
         )
     (out / "agent.json").write_text(
         json.dumps(
             {
-                "date": time.strftime("%Y-%m-%d"),
+                "machine": host,
+                "load_average": loads,
                 "baseline": baseline,
                 "lockstep": lockstep,
                 "runs": runs,

@@ -42,7 +42,7 @@ from tcpf_gcs.frames import FrameMap
 from tcpf_gcs.scenario import Scenario
 from tcpf_gcs.wire import Command, Event, Reply
 
-__all__ = ["InProcessBus", "LockstepResult", "run_lockstep"]
+__all__ = ["InProcessBus", "LockstepHarness", "LockstepResult", "RoundTiming", "run_lockstep"]
 
 
 class _Header(NamedTuple):
@@ -114,6 +114,29 @@ class InProcessBus:
 
 
 @dataclass
+class RoundTiming:
+    """Wall time spent in the parts of :meth:`LockstepHarness.step_round`, summed over rounds.
+
+    Four clock reads per round (~0.3 µs); the benchmarks read the agents' share from it.
+    """
+
+    rounds: int = 0
+    agent_ticks: int = 0
+    physics_s: float = 0.0
+    """Stepping every vehicle (dynamics and autopilot), s."""
+    agents_s: float = 0.0
+    """Every agent's :meth:`~tcpf_gcs.agent.agent.Agent.tick` (what the tick calls in the
+    vehicle through its direct link included: telemetry read, setpoint validation), s."""
+    bus_s: float = 0.0
+    """Delivering the round's messages (:meth:`InProcessBus.flush`), s."""
+
+    @property
+    def tick_mean_us(self) -> float:
+        """Mean wall time of one agent tick, µs."""
+        return 1e6 * self.agents_s / self.agent_ticks if self.agent_ticks else math.nan
+
+
+@dataclass
 class LockstepResult:
     """The outcome of a lockstep run."""
 
@@ -126,6 +149,8 @@ class LockstepResult:
     sim_s: float
     """Simulated time, s."""
     events: list[tuple[float, int, float, int, str]] = field(default_factory=list)
+    timing: RoundTiming | None = None
+    """Where the wall time of the rounds went (physics, agent ticks, delivery)."""
 
     @property
     def arrival_spread_s(self) -> float:
@@ -177,17 +202,30 @@ class LockstepHarness:
             self.links[vid] = DirectLink(v)
             self.agents[vid] = Agent(scenario, vid, self.links[vid], self.bus, self.clock, log=log)
         self._k = 0
+        self.timing = RoundTiming()
 
     def step_round(self) -> None:
         """Physics for one agent period, then one tick of every agent, then delivery."""
+        t0 = time.perf_counter()
+        vehicles = self.vehicles.values()
         for _ in range(self.steps_per_tick):
-            for v in self.vehicles.values():
+            for v in vehicles:
                 v.step()
             self._k += 1
             self.clock.t_s = self._k * self.dt
+        t1 = time.perf_counter()
+        agents = self.agents
         for vid in self.scenario.vehicle_ids:
-            self.agents[vid].tick()
+            agents[vid].tick()
+        t2 = time.perf_counter()
         self.bus.flush()
+        t3 = time.perf_counter()
+        tm = self.timing
+        tm.rounds += 1
+        tm.agent_ticks += len(agents)
+        tm.physics_s += t1 - t0
+        tm.agents_s += t2 - t1
+        tm.bus_s += t3 - t2
 
     def command_all(self, make: Callable[[], Command], timeout_s: float) -> dict[int, Reply]:
         """Send a command to every agent and step until all replied (bounded in sim time)."""
@@ -291,6 +329,7 @@ def run_lockstep(
         wall_s=time.perf_counter() - t_wall,
         sim_s=h.clock.t_s,
         events=h.bus.events,
+        timing=h.timing,
     )
     if out is not None:
         (out / "run.json").write_text(
