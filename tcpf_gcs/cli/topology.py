@@ -283,7 +283,7 @@ def _print_report(rep: TopologyReport, console: Console) -> None:
         tr.add_row("time constant", f"{rr.time_constant_s:.6g} s")
         if rr.spectral_radius is not None:
             tr.add_row("ρ(monodromy) per period", f"{rr.spectral_radius:.9g}")
-        if rep.bounds is not None and rep.bounds.lambda_tc_paper_per_s > 0:
+        if rr.rate_per_s > 0 and rep.bounds is not None and rep.bounds.lambda_tc_paper_per_s > 0:
             ratio = math.log10(rr.rate_per_s / rep.bounds.lambda_tc_paper_per_s)
             tr.add_row("exact / stated λ_TC", f"10^{ratio:.2f}")
         console.print(tr)

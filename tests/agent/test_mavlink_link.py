@@ -705,7 +705,7 @@ def test_signing_accepted_with_the_key_and_rejected_without(start_sim, port_plan
         assert link.state() is None and not link.identified and link.counters.rx_frames == 0
 
     assert proc.stop() == 0
-    stats = proc.stats()
+    stats = proc.stats()[1]  # vehicle 1's endpoint counters
     assert stats["unsigned_rejected"] >= 3  # the three transmissions of the unsigned DISARM
 
 

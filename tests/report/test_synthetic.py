@@ -17,6 +17,9 @@ R = 0.5
 C = (0.3, -0.2, 0.1, -0.4, 0.25)
 T_F = 19.86
 TEXT = PAPER_PATH.read_text(encoding="utf-8")
+# flight.csv keeps 12 significant digits: γ ≈ 20 s is logged to ±5e-11 s, so a difference of
+# two logged γ (or ‖Qγ‖ over five of them) is exact to about 2e-10 s and no better.
+LOG_ATOL_S = 2e-10
 
 
 def gamma(t: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +79,9 @@ def test_xi_tc_matches_the_closed_form(synthetic: Path) -> None:
     c = np.array(C)
     # ‖Qγ‖ = ‖γ − mean(γ)‖ (QᵀQ = I − 11ᵀ/n) and γ̇ − 1 = −r c e^{−rt}.
     amp = math.sqrt(float(np.sum((c - c.mean()) ** 2)) + R**2 * float(np.sum(c**2)))
-    np.testing.assert_allclose(a.series.xi_tc_norm, amp * np.exp(-R * t), rtol=1e-8, atol=1e-15)
+    np.testing.assert_allclose(
+        a.series.xi_tc_norm, amp * np.exp(-R * t), rtol=1e-8, atol=LOG_ATOL_S
+    )
 
 
 def test_unaligned_clocks_are_interpolated(tmp_path: Path) -> None:
@@ -143,7 +148,7 @@ def test_rows_after_a_hand_over_are_not_coordination(tmp_path: Path) -> None:
     assert a.series.t_s[-1] == pytest.approx(14.99)
     width = max(C) - min(C)
     np.testing.assert_allclose(
-        a.series.coordination_error_s, width * np.exp(-R * a.series.t_s), rtol=1e-9
+        a.series.coordination_error_s, width * np.exp(-R * a.series.t_s), rtol=1e-9, atol=LOG_ATOL_S
     )
 
 
