@@ -135,9 +135,17 @@ def print_summary(result: Plan, elapsed_s: float, out: TextIO) -> None:
         f"solve(s), {rep.iterations} iterations, {rep.samples} samples, cost {rep.cost:.6g}",
         file=out,
     )
+    vertical = "".join(
+        f", {name} = {limit:g} m/s (certified ≤ {max(c.upper for c in certs):.3f})"
+        for name, limit, certs in (
+            ("v_up_max", spec.v_up_max_m_s, [v.climb for v in cert.vehicles if v.climb]),
+            ("v_down_max", spec.v_down_max_m_s, [v.descent for v in cert.vehicles if v.descent]),
+        )
+        if limit is not None and certs
+    )
     print(
         f"limits: v_max = {spec.v_max_m_s:g} m/s, a_max = {spec.a_max_m_s2:g} m/s², "
-        f"d_safe = {spec.d_safe_m:g} m (certified bounds, ≤ / ≥)",
+        f"d_safe = {spec.d_safe_m:g} m{vertical} (certified bounds, ≤ / ≥)",
         file=out,
     )
     print(

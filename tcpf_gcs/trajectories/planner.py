@@ -6,7 +6,8 @@ curves of degree N on ``[0, t_f]`` that
 
 * start and end where asked with the asked velocities (simultaneous arrival at ``t_f``),
 * keep every pair at least ``d_safe`` apart at every instant,
-* keep ‖ṗ‖ ≤ v_max and ‖p̈‖ ≤ a_max at every instant (and z ≥ z_min if given),
+* keep ‖ṗ‖ ≤ v_max and ‖p̈‖ ≤ a_max at every instant (and z ≥ z_min, a climb speed
+  ż ≤ v_up_max and a descent speed −ż ≤ v_down_max if given),
 
 and minimise ``Σ_i ∫‖p̈_i‖² dt`` (or jerk). The decision variables are the free control
 points: ``P_0``, ``P_N`` are the end points and ``P_1 = P_0 + v_0 t_f / N``,
@@ -20,8 +21,8 @@ Constraints are enforced at sample instants by SLSQP (with the limits tightened 
 violations are added to the samples and the problem is solved again from the current point;
 after ``solver.max_rounds`` rounds the planner gives up with :class:`InfeasiblePlanError`
 naming the violated constraint, the vehicles and the numbers. Obvious infeasibility (start or
-end points closer than ``d_safe``, distances that ``v_max``/``a_max`` cannot cover in ``t_f``)
-is reported before any optimisation.
+end points closer than ``d_safe``, distances that ``v_max``/``a_max`` cannot cover in ``t_f``,
+height changes that the vertical limits cannot cover) is reported before any optimisation.
 
 The initial guess is the unconstrained optimum of each vehicle (a straight path) plus a
 lateral/vertical detour for each pair that would come closer than ``d_safe``. The free control
@@ -46,10 +47,11 @@ from tcpf_gcs.trajectories.bezier import BezierCurve
 from tcpf_gcs.trajectories.separation import (
     LimitCertificate,
     SeparationCertificate,
+    Status,
     certify_limit,
     certify_separation,
 )
-from tcpf_gcs.trajectories.spec import PlanSpec
+from tcpf_gcs.trajectories.spec import PlanSpec, VehicleSpec
 from tcpf_gcs.trajectories.trajectory import Trajectory
 
 __all__ = [
@@ -73,8 +75,8 @@ class InfeasiblePlanError(ValueError):
     Attributes
     ----------
     constraint
-        ``"separation"``, ``"speed"``, ``"acceleration"``, ``"speed and acceleration"`` or
-        ``"altitude"``: the constraint that cannot be met.
+        ``"separation"``, ``"speed"``, ``"acceleration"``, ``"speed and acceleration"``,
+        ``"altitude"`` or ``"vertical speed"``: the constraint that cannot be met.
     vehicles
         The vehicle ids involved (one for limits, two for separation).
     """
@@ -120,6 +122,19 @@ class VehicleCertificate:
     """max ‖p̈‖ against a_max, m/s²."""
     z_min_m: float
     """Certified lower bound on the altitude (ENU z) along the curve, m."""
+    climb: LimitCertificate | None = None
+    """max ż against v_up_max, m/s (None without a climb limit)."""
+    descent: LimitCertificate | None = None
+    """max −ż against v_down_max, m/s (None without a descent limit)."""
+
+    def vertical(self) -> tuple[tuple[str, str, LimitCertificate], ...]:
+        """(what, limit name, certificate) of the vertical limits that were required."""
+        out = []
+        if self.climb is not None:
+            out.append(("climbs", "v_up_max", self.climb))
+        if self.descent is not None:
+            out.append(("descends", "v_down_max", self.descent))
+        return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -136,7 +151,12 @@ class PlanCertificate:
     @property
     def ok(self) -> bool:
         """Whether every constraint is certified."""
-        limits = all(v.speed.certified and v.acceleration.certified for v in self.vehicles)
+        limits = all(
+            v.speed.certified
+            and v.acceleration.certified
+            and all(c.certified for *_, c in v.vertical())
+            for v in self.vehicles
+        )
         floor = self.z_floor_m is None or all(v.z_min_m >= self.z_floor_m for v in self.vehicles)
         return limits and floor and all(p.certified for p in self.pairs)
 
@@ -174,6 +194,20 @@ class PlanCertificate:
                                 f"reaches {c.lower:.3f} {unit} at t = {c.t_max_s:.2f} s "
                                 f"(certified maximum in [{c.lower:.3f}, {c.upper:.3f}] {unit}), "
                                 f"more than {limit_name} = {c.limit:g} {unit}",
+                            ),
+                        )
+                    )
+            for what, limit_name, c in v.vertical():
+                if not c.certified:
+                    found.append(
+                        (
+                            (c.upper - c.limit) / c.limit,
+                            InfeasiblePlanError(
+                                "vertical speed",
+                                (v.vehicle_id,),
+                                f"{what} at {c.lower:.3f} m/s at t = {c.t_max_s:.2f} s "
+                                f"(certified maximum in [{c.lower:.3f}, {c.upper:.3f}] m/s), "
+                                f"more than {limit_name} = {c.limit:g} m/s",
                             ),
                         )
                     )
@@ -263,8 +297,16 @@ def certify_plan(
         speed = certify_limit(c.derivative(1), spec.v_max_m_s, tol=tol, early_exit=early_exit)
         acc = certify_limit(c.derivative(2), spec.a_max_m_s2, tol=tol, early_exit=early_exit)
         z_lo = bernstein.minimum(c.control_points[:, 2], c.t0_s, c.t1_s, tol=tol).lower
+        vz = c.derivative(1).control_points[:, 2]
+        climb = descent = None
+        if spec.v_up_max_m_s is not None:
+            climb = _certify_scalar_max(vz, c, spec.v_up_max_m_s, tol, early_exit)
+        if spec.v_down_max_m_s is not None:
+            descent = _certify_scalar_max(-vz, c, spec.v_down_max_m_s, tol, early_exit)
         vehicles.append(
-            VehicleCertificate(vid, c.arc_length(1e-6).length_m, speed, acc, float(z_lo))
+            VehicleCertificate(
+                vid, c.arc_length(1e-6).length_m, speed, acc, float(z_lo), climb, descent
+            )
         )
     pairs = []
     for (i, a), (j, b) in itertools.combinations(curves.items(), 2):
@@ -281,6 +323,30 @@ def certify_plan(
             )
         )
     return PlanCertificate(tuple(vehicles), tuple(pairs), spec.z_min_m)
+
+
+def _certify_scalar_max(
+    coeffs: FloatArray, curve: BezierCurve, limit: float, tol: float, early_exit: bool
+) -> LimitCertificate:
+    """Prove (or refute) ``max_t f(t) ≤ limit`` for the Bernstein coefficients of a scalar
+    ``f`` on the curve's interval (a velocity component)."""
+    enc = bernstein.maximum(
+        coeffs,
+        curve.t0_s,
+        curve.t1_s,
+        tol=tol,
+        threshold=limit if early_exit else None,
+        # the coefficients are N/t_f·(P_{k+1} − P_k) of rounded control points
+        rounding=8.0 * np.finfo(np.float64).eps * float(np.max(np.abs(coeffs), initial=1.0)),
+    )
+    status: Status
+    if enc.upper <= limit:
+        status = "certified"
+    elif enc.lower > limit:
+        status = "violated"
+    else:
+        status = "undecided"
+    return LimitCertificate(enc.lower, enc.upper, enc.t_s, float(limit), status, enc.intervals)
 
 
 # ----------------------------------------------------------------------- feasibility checks
@@ -341,6 +407,7 @@ def _check_obvious(spec: PlanSpec) -> None:
                     f"covering {dist:.3f} m from rest to rest with {why} takes at least "
                     f"{t_min:.3f} s, more than t_f = {t_f:g} s",
                 )
+        _check_vertical(spec, v)
         if spec.z_min_m is not None:
             n = spec.degree
             z0, zf = v.start_enu_m[2], v.end_enu_m[2]
@@ -357,6 +424,38 @@ def _check_obvious(spec: PlanSpec) -> None:
                         (v.id,),
                         f"the {what} is at z = {z:.3f} m, below z_min = {spec.z_min_m:g} m",
                     )
+
+
+def _check_vertical(spec: PlanSpec, v: VehicleSpec) -> None:
+    """Boundary vertical velocities and the height change against the vertical limits."""
+    dz = v.end_enu_m[2] - v.start_enu_m[2]
+    for limit, name, sign, what in (
+        (spec.v_up_max_m_s, "v_up_max", 1.0, "climb"),
+        (spec.v_down_max_m_s, "v_down_max", -1.0, "descent"),
+    ):
+        if limit is None:
+            continue
+        for where, vel in (("start", v.start_velocity_enu_m_s), ("end", v.end_velocity_enu_m_s)):
+            if sign * vel[2] > limit:
+                raise InfeasiblePlanError(
+                    "vertical speed",
+                    (v.id,),
+                    f"the {where} velocity has a {what} speed of {abs(vel[2]):.3f} m/s, more "
+                    f"than {name} = {limit:g} m/s",
+                )
+        height = sign * dz
+        if height <= 0.0:
+            continue
+        t_min = height / limit
+        if v.rest_to_rest and height >= limit * limit / spec.a_max_m_s2:
+            t_min += limit / spec.a_max_m_s2  # |z̈| ≤ ‖p̈‖ ≤ a_max: accelerate and brake
+        if t_min > spec.t_f_s:
+            raise InfeasiblePlanError(
+                "vertical speed",
+                (v.id,),
+                f"a {what} of {height:.3f} m with {name} = {limit:g} m/s takes at least "
+                f"{t_min:.3f} s, more than t_f = {spec.t_f_s:g} s",
+            )
 
 
 # ----------------------------------------------------------------------------- the problem
@@ -411,6 +510,8 @@ class _Problem:
         self.d_plan = spec.d_safe_m * (1.0 + margin)
         self.v_plan = spec.v_max_m_s * (1.0 - margin)
         self.a_plan = spec.a_max_m_s2 * (1.0 - margin)
+        self.vu_plan = None if spec.v_up_max_m_s is None else spec.v_up_max_m_s * (1.0 - margin)
+        self.vd_plan = None if spec.v_down_max_m_s is None else spec.v_down_max_m_s * (1.0 - margin)
         pairs = list(itertools.combinations(range(self.nv), 2))
         self.pairs = np.array(pairs, dtype=int).reshape(-1, 2)
         # End points included: positions and velocities there are fixed by the boundary
@@ -519,6 +620,26 @@ class _Problem:
         jac[rows, j] = -block
         return g, jac.reshape(pp.size, self.nx)
 
+    def vertical_constraints(
+        self, mask_up: NDArray[np.bool_], mask_down: NDArray[np.bool_], z: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """``1 − ż/v_up ≥ 0`` and ``1 + ż/v_down ≥ 0`` at the masked (vehicle, sample) entries
+        (linear in the variables), with Jacobian."""
+        vz = self.values("v", z)[:, :, 2]
+        free, _ = self.b["v"]
+        gs, jacs = [], []
+        for mask, limit, sign in ((mask_up, self.vu_plan, 1.0), (mask_down, self.vd_plan, -1.0)):
+            vv, kk = np.nonzero(mask)
+            if limit is None or vv.size == 0:
+                continue
+            gs.append(1.0 - sign * vz[vv, kk] / limit)
+            jac = np.zeros((vv.size, self.nv, self.nf, 3))
+            jac[np.arange(vv.size), vv, :, 2] = (-sign / limit) * free[kk]
+            jacs.append(jac.reshape(vv.size, self.nx))
+        if not gs:
+            return np.zeros(0), np.zeros((0, self.nx))
+        return np.concatenate(gs), np.concatenate(jacs, axis=0)
+
     def floor_constraints(self) -> tuple[FloatArray, FloatArray] | None:
         """Linear ``(z_k − z_min)/d_safe ≥ 0`` on every free control point: ``(A, b)`` with
         constraint ``A z + b ≥ 0``; None without a floor."""
@@ -538,10 +659,14 @@ class _Problem:
         diff = pos[self.pairs[:, 0]] - pos[self.pairs[:, 1]]
         vel = self.values("v", z)
         acc = self.values("a", z)
+        vz = vel[:, :, 2]
+        unlimited = np.full(vz.shape, np.inf)
         return {
             "sep": np.sum(diff * diff, axis=2) / self.d_plan**2 - 1.0,
             "v": 1.0 - np.sum(vel * vel, axis=2) / self.v_plan**2,
             "a": 1.0 - np.sum(acc * acc, axis=2) / self.a_plan**2,
+            "vu": unlimited if self.vu_plan is None else 1.0 - vz / self.vu_plan,
+            "vd": unlimited if self.vd_plan is None else 1.0 + vz / self.vd_plan,
         }
 
 
@@ -607,6 +732,7 @@ def _solve(prob: _Problem, z: FloatArray, masks: dict[str, NDArray[np.bool_]]) -
                 prob.separation_constraints(masks["sep"], zz),
                 prob.limit_constraints("v", prob.v_plan, masks["v"], zz),
                 prob.limit_constraints("a", prob.a_plan, masks["a"], zz),
+                prob.vertical_constraints(masks["vu"], masks["vd"], zz),
             ]
             cache["key"] = key
             cache["value"] = (
@@ -642,12 +768,15 @@ def _screen(prob: _Problem, z: FloatArray) -> dict[str, NDArray[np.bool_]]:
     """Working set: sampled constraints that are violated or could become active."""
     slack = prob.all_slacks(z)
     inside = prob.interior
-    # separation slack is ‖D‖²/d² − 1: keep pairs closer than 1.5 d; limits: above 80 %.
+    # separation slack is ‖D‖²/d² − 1: keep pairs closer than 1.5 d; limits: above 80 %
+    # (vertical limits, linear in ż: also above 80 %).
     # Positions and velocities at the end points are fixed: no constraint there.
     return {
         "sep": (slack["sep"] < 1.25) & inside,
         "v": (slack["v"] < 0.36) & inside,
         "a": slack["a"] < 0.36,
+        "vu": (slack["vu"] < 0.2) & inside,
+        "vd": (slack["vd"] < 0.2) & inside,
     }
 
 
@@ -659,6 +788,8 @@ def _violated(prob: _Problem, z: FloatArray) -> dict[str, NDArray[np.bool_]]:
         "sep": (slack["sep"] < -1e-6) & inside,
         "v": (slack["v"] < -1e-6) & inside,
         "a": slack["a"] < -1e-6,
+        "vu": (slack["vu"] < -1e-6) & inside,
+        "vd": (slack["vd"] < -1e-6) & inside,
     }
 
 
@@ -673,8 +804,8 @@ def plan(spec: PlanSpec) -> Plan:
     ------
     InfeasiblePlanError
         When a constraint cannot be met: the error names the constraint (``separation``,
-        ``speed``, ``acceleration``, ``speed and acceleration`` or ``altitude``), the vehicles
-        and the numbers.
+        ``speed``, ``acceleration``, ``speed and acceleration``, ``altitude`` or
+        ``vertical speed``), the vehicles and the numbers.
     """
     _check_obvious(spec)
     prob = _Problem(spec)
@@ -747,7 +878,8 @@ def _add_violation_samples(prob: _Problem, cert: PlanCertificate) -> None:
     """Add the instants of the certified violations to the samples."""
     new_s = [p.t_min_s / prob.t_f for p in cert.pairs if not p.certified]
     for v in cert.vehicles:
-        new_s.extend(c.t_max_s / prob.t_f for c in (v.speed, v.acceleration) if not c.certified)
+        limits = (v.speed, v.acceleration, *(c for *_, c in v.vertical()))
+        new_s.extend(c.t_max_s / prob.t_f for c in limits if not c.certified)
     s = np.array([x for x in new_s if 0.0 <= x <= 1.0])
     if s.size:
         prob.add_samples(s)

@@ -63,6 +63,15 @@ def render_block(plan: Plan, spec_name: str, newline: str = "\n") -> str:
         assert worst_pair.vehicles is not None
         i, j = worst_pair.vehicles
         lines.append(f"# and min separation ≥ {worst_pair.lower_m:.3f} m (vehicles {i} and {j}).")
+    for what, name, certs in (
+        ("climb", "v_up_max", [v.climb for v in cert.vehicles if v.climb is not None]),
+        ("descent", "v_down_max", [v.descent for v in cert.vehicles if v.descent is not None]),
+    ):
+        if certs:
+            lines.append(
+                f"# Certified {what} speed ≤ {max(c.upper for c in certs):.3f} m/s "
+                f"({name} = {certs[0].limit:g} m/s)."
+            )
     for v in plan.vehicles:
         lines += ["", "[[trajectories]]", f"vehicle = {v.vehicle_id}", 'kind = "bezier"']
         lines.append("control_points_enu_m = [")

@@ -66,7 +66,8 @@ class SolverOptions:
     separation, speed and acceleration; the result is then certified between samples."""
     margin: float = 0.01
     """Relative tightening of every limit inside the optimiser (d_safe·(1 + margin),
-    v_max·(1 − margin), a_max·(1 − margin)), so that certification passes between samples."""
+    v_max·(1 − margin), a_max·(1 − margin), the vertical limits likewise), so that
+    certification passes between samples."""
     max_rounds: int = 6
     """Certify-and-refine rounds: after a solve that fails certification, the instants of the
     certified violations are added to the samples and the problem is solved again."""
@@ -111,6 +112,12 @@ class PlanSpec:
     z_min_m: float | None = None
     """Optional altitude floor, m (ENU z): every control point is kept at z ≥ z_min, which
     keeps the whole curve above it (convex hull)."""
+    v_up_max_m_s: float | None = None
+    """Optional climb-speed limit ż_d ≤ v_up_max at every instant, m/s (ENU z up), e.g. below
+    the autopilot's ``MPC_Z_VEL_MAX_UP`` so that the vehicles can fly the plan."""
+    v_down_max_m_s: float | None = None
+    """Optional descent-speed limit −ż_d ≤ v_down_max at every instant, m/s, e.g. below the
+    autopilot's ``MPC_Z_VEL_MAX_DN``."""
     solver: SolverOptions = field(default_factory=SolverOptions)
     """Solver and certification options, the ``[solver]`` table."""
 
@@ -133,6 +140,10 @@ class PlanSpec:
                 raise FieldError(f"vehicles[{k}].id", f"duplicate vehicle id {vid}")
         if self.z_min_m is not None and not math.isfinite(self.z_min_m):
             raise FieldError("z_min_m", f"must be finite, got {self.z_min_m}")
+        for name in ("v_up_max_m_s", "v_down_max_m_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0.0):
+                raise FieldError(name, f"must be finite and > 0 (got {value})")
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:

@@ -36,7 +36,7 @@ def test_a_valid_spec_parses_with_defaults() -> None:
     assert spec.vehicle_ids == (1, 2)
     assert spec.vehicles[0].rest_to_rest and not spec.vehicles[1].rest_to_rest
     assert spec.vehicles[1].start_velocity_enu_m_s == (0.0, 1.5, 0.0)
-    assert spec.z_min_m is None
+    assert spec.z_min_m is None and spec.v_up_max_m_s is None and spec.v_down_max_m_s is None
     assert spec.solver == SolverOptions()
 
 
@@ -44,6 +44,9 @@ def test_the_committed_specs_parse() -> None:
     for name in ("paper_5quad", "scale_10", "scale_20"):
         spec = load_spec(f"scenarios/{name}.plan.toml")
         assert spec.d_safe_m == 10.0
+    for n in (10, 20):  # flyable with PX4's vertical speed limits (scenarios/scale_*.toml)
+        spec = load_spec(f"scenarios/scale_{n}.plan.toml")
+        assert (spec.v_up_max_m_s, spec.v_down_max_m_s) == (2.5, 2.5)
 
 
 @pytest.mark.parametrize(
@@ -55,6 +58,8 @@ def test_the_committed_specs_parse() -> None:
         (("a_max_m_s2 = 4.0", "a_max_m_s2 = 'fast'"), "a_max_m_s2", "expected a number"),
         (("t_f_s = 19.86", "t_f_s = 19.86\ndegree = 2"), "degree", "must be in 3..30"),
         (("t_f_s = 19.86", "t_f_s = 19.86\nobjective = 'snap'"), "objective", "expected one of"),
+        (("t_f_s = 19.86", "t_f_s = 19.86\nv_up_max_m_s = 0.0"), "v_up_max_m_s", "> 0"),
+        (("t_f_s = 19.86", "t_f_s = 19.86\nv_down_max_m_s = -1.5"), "v_down_max_m_s", "> 0"),
         (("id = 2", "id = 1"), "vehicles[1].id", "duplicate vehicle id 1"),
         (("id = 2", "id = 300"), "vehicles[1].id", "must be in 1..255"),
         (

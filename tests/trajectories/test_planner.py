@@ -47,6 +47,10 @@ def assert_satisfies(spec: PlanSpec, result: Plan) -> None:
         assert np.linalg.norm(tr.acceleration(t), axis=1).max() <= spec.a_max_m_s2
         if spec.z_min_m is not None:
             assert tr.position(t)[:, 2].min() >= spec.z_min_m
+        if spec.v_up_max_m_s is not None:
+            assert tr.velocity(t)[:, 2].max() <= spec.v_up_max_m_s
+        if spec.v_down_max_m_s is not None:
+            assert -tr.velocity(t)[:, 2].min() <= spec.v_down_max_m_s
     for i, j in itertools.combinations(spec.vehicle_ids, 2):
         gap = np.linalg.norm(by_id[i].position(t) - by_id[j].position(t), axis=1)
         assert gap.min() >= spec.d_safe_m
@@ -55,6 +59,10 @@ def assert_satisfies(spec: PlanSpec, result: Plan) -> None:
     for vc in result.certificate.vehicles:
         assert vc.speed.upper <= spec.v_max_m_s
         assert vc.acceleration.upper <= spec.a_max_m_s2
+        for limit, c in ((spec.v_up_max_m_s, vc.climb), (spec.v_down_max_m_s, vc.descent)):
+            assert (limit is None) == (c is None)
+            if c is not None:
+                assert c.certified and c.upper <= limit and c.limit == limit
 
 
 def test_paper_mission_satisfies_every_constraint(paper_spec: PlanSpec, paper_plan: Plan) -> None:
@@ -140,6 +148,85 @@ def test_altitude_floor_is_kept() -> None:
     assert_satisfies(spec, result)
     for v in result.vehicles:  # the floor holds for the control points, hence the curve
         assert v.curve.control_points[:, 2].min() >= 8.0
+
+
+def crossing_heights(**kw: object) -> PlanSpec:
+    """Two vehicles swapping heights: 30 m down and 30 m up in 20 s (a minimum-acceleration
+    curve peaks at about 2.3 m/s)."""
+    base = {
+        "t_f_s": 20.0,
+        "d_safe_m": 10.0,
+        "v_max_m_s": 12.0,
+        "a_max_m_s2": 4.0,
+        "vehicles": (
+            VehicleSpec(1, (-6.0, 0.0, 40.0), (6.0, 100.0, 10.0)),
+            VehicleSpec(2, (6.0, 0.0, 10.0), (-6.0, 100.0, 40.0)),
+        ),
+    }
+    base.update(kw)
+    return PlanSpec(**base)  # type: ignore[arg-type]
+
+
+def test_vertical_speed_limits_are_kept() -> None:
+    free = plan(crossing_heights())
+    vz = [v.curve.derivative(1).control_points[:, 2] for v in free.vehicles]
+    assert free.certificate.vehicles[0].climb is None  # no limit asked, none certified
+    t = np.linspace(0.0, 20.0, 2001)
+    fastest = max(abs(v.trajectory.velocity(t)[:, 2]).max() for v in free.vehicles)
+    assert fastest > 2.0 and max(abs(c).max() for c in vz) > 2.0  # the limits below bind
+    spec = crossing_heights(v_up_max_m_s=1.9, v_down_max_m_s=1.8)
+    result = plan(spec)
+    assert_satisfies(spec, result)
+    climber, descender = result.certificate.vehicles[1], result.certificate.vehicles[0]
+    assert climber.climb is not None and climber.climb.upper > 1.8  # really used
+    assert descender.descent is not None and descender.descent.upper > 1.7
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "vehicles", "numbers"),
+    [
+        (
+            {"v_down_max_m_s": 1.4},
+            (1,),
+            ["descent of 30.000 m", "v_down_max = 1.4 m/s", "21.779 s", "t_f = 20 s"],
+        ),
+        ({"v_up_max_m_s": 1.0}, (2,), ["climb of 30.000 m", "v_up_max = 1 m/s", "30.250 s"]),
+    ],
+)
+def test_height_change_beyond_the_vertical_limits_is_named(
+    kwargs: dict, vehicles: tuple, numbers: list[str]
+) -> None:
+    with pytest.raises(InfeasiblePlanError) as info:
+        plan(crossing_heights(**kwargs))
+    err = info.value
+    assert err.constraint == "vertical speed" and err.vehicles == vehicles
+    assert str(err).startswith("infeasible: vertical speed constraint")
+    for text in numbers:
+        assert text in str(err)
+
+
+def test_boundary_climb_speed_above_the_limit_is_named() -> None:
+    spec = crossing_heights(
+        v_up_max_m_s=2.5,
+        vehicles=(
+            VehicleSpec(1, (-6.0, 0.0, 40.0), (6.0, 100.0, 10.0)),
+            VehicleSpec(2, (6.0, 0.0, 10.0), (-6.0, 100.0, 40.0), (0.0, 2.0, 3.0)),
+        ),
+    )
+    with pytest.raises(InfeasiblePlanError, match=r"start velocity has a climb speed of 3\.000"):
+        plan(spec)
+
+
+def test_vertical_limit_beyond_a_curve_is_a_certified_violation() -> None:
+    # 30 m at 1.6 m/s passes the time check (19.2 s < 20 s), but a degree-5 curve from rest to
+    # rest cannot stay that flat: the certified violation is reported
+    spec = crossing_heights(v_down_max_m_s=1.6, degree=5, solver=SolverOptions(max_rounds=2))
+    with pytest.raises(InfeasiblePlanError) as info:
+        plan(spec)
+    err = info.value
+    assert err.constraint == "vertical speed" and err.vehicles == (1,)
+    assert "descends at" in str(err) and "v_down_max = 1.6 m/s" in str(err)
+    assert "certified maximum" in str(err) and "no certified plan after" in str(err)
 
 
 def test_degree_three_has_no_free_points() -> None:
