@@ -23,6 +23,7 @@ boot). Commands return :class:`~sim_vehicles.px4.MavResult`, the value a COMMAND
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 
@@ -33,7 +34,7 @@ from sim_vehicles.controllers import (
     RateController,
     RateGains,
     attitude_rate_setpoint,
-    mix_quad_x,
+    mix_quad_x_flat,
     thrust_to_attitude,
 )
 from sim_vehicles.dynamics import GRAVITY_M_S2
@@ -141,11 +142,17 @@ class _Reference:
     ) -> tuple[Vec3, Vec3, Vec3]:
         """Advance towards ``target``; ``target[2]`` nan means follow ``vz_target`` instead."""
         p, v = self.pos, self.vel
+        t0, t1, t2 = target
         # Horizontal: braking-curve speed towards the target, slew-limited.
-        ex, ey = target[0] - p[0], target[1] - p[1]
+        ex, ey = t0 - p[0], t1 - p[1]
         d = math.hypot(ex, ey)
         if d > 1e-9:
-            s = min(v_xy, math.sqrt(2.0 * a_xy * d), 2.0 * d)
+            s = v_xy  # min(v_xy, sqrt(2 a d), 2 d), as min() picks
+            r = math.sqrt(2.0 * a_xy * d)
+            if r < s:
+                s = r
+            if 2.0 * d < s:
+                s = 2.0 * d
             dvx, dvy = s * ex / d - v[0], s * ey / d - v[1]
         else:
             dvx, dvy = -v[0], -v[1]
@@ -154,30 +161,38 @@ class _Reference:
         if dn > lim:
             dvx, dvy = dvx * lim / dn, dvy * lim / dn
         # Vertical: same in down, with separate up/down limits, or a velocity target.
-        if _finite(target[2]):
-            ez = target[2] - p[2]
+        z_target = t2 - t2 == 0.0  # finite
+        if z_target:
+            ez = t2 - p[2]
             a = a_down if ez > 0.0 else a_up
             vmax = v_down if ez > 0.0 else v_up
-            sz = min(vmax, math.sqrt(2.0 * a * abs(ez)), 2.0 * abs(ez))
+            aez = abs(ez)
+            sz = vmax
+            r = math.sqrt(2.0 * a * aez)
+            if r < sz:
+                sz = r
+            if 2.0 * aez < sz:
+                sz = 2.0 * aez
             vz_des = math.copysign(sz, ez)
         else:
             vz_des = vz_target
         dvz = vz_des - v[2]
         # Accelerating downwards (dvz > 0) is limited by a_down, upwards by a_up.
         lz = (a_down if dvz > 0.0 else a_up) * dt
-        dvz = min(max(dvz, -lz), lz)
+        if dvz < -lz:
+            dvz = -lz
+        if dvz > lz:
+            dvz = lz
         acc = (dvx / dt, dvy / dt, dvz / dt) if dt > 0.0 else (0.0, 0.0, 0.0)
-        v[0] += dvx
-        v[1] += dvy
-        v[2] += dvz
-        p[0] += v[0] * dt
-        p[1] += v[1] * dt
-        p[2] += v[2] * dt
-        if d < 1e-4 and abs(v[0]) + abs(v[1]) < 1e-4:
-            p[0], p[1], v[0], v[1] = target[0], target[1], 0.0, 0.0
-        if _finite(target[2]) and abs(target[2] - p[2]) < 1e-4 and abs(v[2]) < 1e-4:
-            p[2], v[2] = target[2], 0.0
-        return (p[0], p[1], p[2]), (v[0], v[1], v[2]), acc
+        v0, v1, v2 = v[0] + dvx, v[1] + dvy, v[2] + dvz
+        p0, p1, p2 = p[0] + v0 * dt, p[1] + v1 * dt, p[2] + v2 * dt
+        if d < 1e-4 and abs(v0) + abs(v1) < 1e-4:
+            p0, p1, v0, v1 = t0, t1, 0.0, 0.0
+        if z_target and abs(t2 - p2) < 1e-4 and abs(v2) < 1e-4:
+            p2, v2 = t2, 0.0
+        v[0], v[1], v[2] = v0, v1, v2
+        p[0], p[1], p[2] = p0, p1, p2
+        return (p0, p1, p2), (v0, v1, v2), acc
 
 
 class _RtlPhase(IntEnum):
@@ -192,6 +207,29 @@ _ARMING_PREVENTED = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL)
 _GYRO_D_TAU_S = 1.0 / (2.0 * math.pi * 30.0)  # angular-acceleration filter (30 Hz)
 _MAX_EVENTS = 100
 _FAILSAFE_HOLD_ACTIONS = (0, 1, 2, 5)
+
+
+# Members as module constants: an enum attribute lookup costs ~100 ns in the hot loop.
+_M_AUTO_LAND = FlightMode.AUTO_LAND
+_M_AUTO_LOITER = FlightMode.AUTO_LOITER
+_M_AUTO_RTL = FlightMode.AUTO_RTL
+_M_AUTO_TAKEOFF = FlightMode.AUTO_TAKEOFF
+_M_OFFBOARD = FlightMode.OFFBOARD
+_M_POSCTL = FlightMode.POSCTL
+_T_DISARMED = TakeoffState.DISARMED
+_T_FLIGHT = TakeoffState.FLIGHT
+_T_RAMPUP = TakeoffState.RAMPUP
+_T_READY_FOR_TAKEOFF = TakeoffState.READY_FOR_TAKEOFF
+_T_SPOOLUP = TakeoffState.SPOOLUP
+_R_CLIMB = _RtlPhase.CLIMB
+_R_DESCEND = _RtlPhase.DESCEND
+_R_LAND = _RtlPhase.LAND
+_R_LOITER = _RtlPhase.LOITER
+_R_RETURN = _RtlPhase.RETURN
+_L_IN_AIR = LandedState.IN_AIR
+_L_LANDING = LandedState.LANDING
+_L_ON_GROUND = LandedState.ON_GROUND
+_L_TAKEOFF = LandedState.TAKEOFF
 
 
 class Autopilot:
@@ -230,6 +268,7 @@ class Autopilot:
             if not hz > 0.0:
                 raise ValueError(f"{name}_loop_hz must be > 0, got {hz}")
         self.params = params
+        self._pv = params.values  # live name -> value (hot paths read it directly)
         self._outer_dt = 1.0 / position_loop_hz
         self._att_dt = 1.0 / attitude_loop_hz
         self._inner_dt = 1.0 / rate_loop_hz
@@ -252,11 +291,11 @@ class Autopilot:
 
     def _reset_state(self) -> None:
         self.armed = False
-        self.mode = FlightMode.AUTO_LOITER
+        self.mode = _M_AUTO_LOITER
         self.in_failsafe = False
         self.landed = True
         self.has_taken_off = False
-        self.takeoff_state = TakeoffState.DISARMED
+        self.takeoff_state = _T_DISARMED
         self._armed_at = 0.0
         self._landed_since = 0.0
         self._contact_since: float | None = None
@@ -268,7 +307,7 @@ class Autopilot:
         self._sp_time = -math.inf
         self._target: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
-        self._rtl_phase = _RtlPhase.CLIMB
+        self._rtl_phase = _R_CLIMB
         self._rtl_phase_since = 0.0
         self._takeoff_alt: float | None = None
         self._takeoff_yaw: float | None = None
@@ -299,8 +338,8 @@ class Autopilot:
         self.rotor_commands_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def _refresh(self) -> None:
-        p = self.params
-        self._version = p.version
+        p = self._pv
+        self._version = self.params.version
         rk = (p["MC_ROLLRATE_K"], p["MC_PITCHRATE_K"], p["MC_YAWRATE_K"])
         self._rate_gains = RateGains(
             p=(rk[0] * p["MC_ROLLRATE_P"], rk[1] * p["MC_PITCHRATE_P"], rk[2] * p["MC_YAWRATE_P"]),
@@ -338,15 +377,15 @@ class Autopilot:
 
     def offboard_signal_ok(self, now_s: float) -> bool:
         """Whether an accepted offboard setpoint is younger than ``COM_OF_LOSS_T``."""
-        return self._sp is not None and now_s - self._sp_time <= self.params["COM_OF_LOSS_T"]
+        return self._sp is not None and now_s - self._sp_time <= self._pv["COM_OF_LOSS_T"]
 
     def prearm_failure(self, now_s: float) -> str | None:
         """The first failing pre-arm check for the current mode, ``None`` if arming is allowed."""
-        if self.battery_remaining < self.params["BAT_CRIT_THR"]:
+        if self.battery_remaining < self._pv["BAT_CRIT_THR"]:
             return "battery critically low"
         if self.mode in _ARMING_PREVENTED:
             return f"mode {self.mode.label} does not allow arming"
-        if self.mode == FlightMode.OFFBOARD and not self.offboard_signal_ok(now_s):
+        if self.mode == _M_OFFBOARD and not self.offboard_signal_ok(now_s):
             return "no offboard signal"
         return None
 
@@ -359,14 +398,12 @@ class Autopilot:
     def landed_state(self) -> LandedState:
         """MAV_LANDED_STATE as EXTENDED_SYS_STATE reports it."""
         if self.landed:
-            return LandedState.ON_GROUND
-        if self.mode == FlightMode.AUTO_TAKEOFF:
-            return LandedState.TAKEOFF
-        if self.mode == FlightMode.AUTO_LAND or (
-            self.mode == FlightMode.AUTO_RTL and self._rtl_phase == _RtlPhase.LAND
-        ):
-            return LandedState.LANDING
-        return LandedState.IN_AIR
+            return _L_ON_GROUND
+        if self.mode == _M_AUTO_TAKEOFF:
+            return _L_TAKEOFF
+        if self.mode == _M_AUTO_LAND or (self.mode == _M_AUTO_RTL and self._rtl_phase == _R_LAND):
+            return _L_LANDING
+        return _L_IN_AIR
 
     # ------------------------------------------------------------------ commands
 
@@ -383,7 +420,7 @@ class Autopilot:
         self.has_taken_off = False
         self.landed = True
         self._landed_since = now_s
-        self.takeoff_state = TakeoffState.DISARMED
+        self.takeoff_state = _T_DISARMED
         self._pos_ctl.reset()
         self._rate_ctl.reset()
         self._needs_entry = True
@@ -404,13 +441,13 @@ class Autopilot:
 
     def _do_disarm(self, now_s: float, reason: str) -> None:
         self.armed = False
-        self.takeoff_state = TakeoffState.DISARMED
+        self.takeoff_state = _T_DISARMED
         self.in_failsafe = False
         self._pending = None
         self.rotor_commands_rad_s = (0.0, 0.0, 0.0, 0.0)
         self.collective_thrust = 0.0
-        if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
-            self.mode = FlightMode.AUTO_LOITER
+        if self.mode in (_M_AUTO_LAND, _M_AUTO_RTL):
+            self.mode = _M_AUTO_LOITER
             self._needs_entry = True
         self._event(MavSeverity.INFO, f"Disarmed by {reason}")
 
@@ -423,13 +460,13 @@ class Autopilot:
 
     def set_mode(self, mode: FlightMode, now_s: float) -> MavResult:
         """Request a flight mode (PX4 allows any mode while disarmed)."""
-        if self.armed and mode == FlightMode.OFFBOARD and not self.offboard_signal_ok(now_s):
+        if self.armed and mode == _M_OFFBOARD and not self.offboard_signal_ok(now_s):
             self._event(
                 MavSeverity.CRITICAL,
                 "Switching to mode 'Offboard' is currently not possible: no offboard signal",
             )
             return MavResult.TEMPORARILY_REJECTED
-        if mode == FlightMode.AUTO_TAKEOFF:
+        if mode == _M_AUTO_TAKEOFF:
             return self.takeoff(now_s, None)
         self._change_mode(mode)
         return MavResult.ACCEPTED
@@ -444,29 +481,29 @@ class Autopilot:
         self, now_s: float, altitude_m: float | None, yaw_rad: float | None = None
     ) -> MavResult:
         """AUTO.TAKEOFF to ``altitude_m`` above home (``MIS_TAKEOFF_ALT`` if ``None``)."""
-        alt = self.params["MIS_TAKEOFF_ALT"] if altitude_m is None else altitude_m
+        alt = self._pv["MIS_TAKEOFF_ALT"] if altitude_m is None else altitude_m
         if not math.isfinite(alt):
             return MavResult.DENIED
         self._takeoff_alt = max(alt, 1.0)
         self._takeoff_yaw = yaw_rad
-        self._change_mode(FlightMode.AUTO_TAKEOFF)
+        self._change_mode(_M_AUTO_TAKEOFF)
         return MavResult.ACCEPTED
 
     def land(self, now_s: float) -> MavResult:
         """AUTO.LAND at the current position."""
-        self._change_mode(FlightMode.AUTO_LAND)
+        self._change_mode(_M_AUTO_LAND)
         return MavResult.ACCEPTED
 
     def return_to_launch(self, now_s: float) -> MavResult:
         """AUTO.RTL: climb to ``RTL_RETURN_ALT``, fly home, descend, land."""
-        self._change_mode(FlightMode.AUTO_RTL)
+        self._change_mode(_M_AUTO_RTL)
         return MavResult.ACCEPTED
 
     def reposition(self, now_s: float, target_ned_m: Vec3, yaw_rad: float | None) -> MavResult:
         """DO_REPOSITION: hold (AUTO.LOITER) at a new point, flown to at cruise speed."""
         if not all(math.isfinite(v) for v in target_ned_m):
             return MavResult.DENIED
-        self._change_mode(FlightMode.AUTO_LOITER)
+        self._change_mode(_M_AUTO_LOITER)
         self._reposition = (target_ned_m, yaw_rad)
         return MavResult.ACCEPTED
 
@@ -508,7 +545,7 @@ class Autopilot:
         was_ok = self.offboard_signal_ok(now_s)
         self._sp = sp
         self._sp_time = now_s
-        if self.mode == FlightMode.OFFBOARD and not was_ok:
+        if self.mode == _M_OFFBOARD and not was_ok:
             self._needs_entry = True
         return SetpointResult.ACCEPTED
 
@@ -516,7 +553,7 @@ class Autopilot:
         self,
         now_s: float,
         estimate: Estimate,
-        mode: FlightMode = FlightMode.AUTO_LOITER,
+        mode: FlightMode = _M_AUTO_LOITER,
         true_hover_thrust: float | None = None,
     ) -> None:
         """Put the autopilot in the state a completed takeoff ends in, at ``estimate``.
@@ -532,7 +569,7 @@ class Autopilot:
         self._armed_at = now_s
         self.has_taken_off = True
         self.landed = False
-        self.takeoff_state = TakeoffState.FLIGHT
+        self.takeoff_state = _T_FLIGHT
         self.mode = mode
         pos, q = estimate.position_ned_m, estimate.q_wxyz
         self._target = pos
@@ -556,22 +593,37 @@ class Autopilot:
         """Run the controllers due at time ``now_s``; returns rotor speed commands, rad/s."""
         if now_s < self._next_inner - 1e-9:
             return self.rotor_commands_rad_s  # held between rate-loop samples
-        self._next_inner = max(self._next_inner + self._inner_dt, now_s)
+        x = (*est.position_ned_m, *est.velocity_ned_m_s, *est.q_wxyz, *est.rates_frd_rad_s)
+        return self.update_flat(now_s, x, est)
+
+    def update_flat(
+        self, now_s: float, x: Sequence[float], est: Estimate | None = None
+    ) -> tuple[float, float, float, float]:
+        """:meth:`update` on the flat state ``x`` (:mod:`sim_vehicles.dynamics` layout).
+
+        The :class:`Estimate` (``est``, if the caller has one) is only built when the
+        position loop runs; the rate and attitude loops read ``x`` directly.
+        """
+        if now_s < self._next_inner - 1e-9:
+            return self.rotor_commands_rad_s  # held between rate-loop samples
+        nxt = self._next_inner + self._inner_dt
+        self._next_inner = now_s if now_s > nxt else nxt  # max(nxt, now_s)
         if self.params.version != self._version:
             self._refresh()
-        dt_in = 0.0 if self._last_inner is None else now_s - self._last_inner
+        last = self._last_inner
+        dt_in = 0.0 if last is None else now_s - last
         self._last_inner = now_s
         # Angular acceleration for the rate D term (finite difference, 30 Hz low-pass).
-        rates = est.rates_frd_rad_s
+        w0, w1, w2 = x[10], x[11], x[12]
         pr = self._prev_rates
         if pr is not None and dt_in > 0.0:
             alpha = dt_in / (dt_in + _GYRO_D_TAU_S)
             aa = self._ang_acc
             inv = 1.0 / dt_in
-            aa[0] += alpha * ((rates[0] - pr[0]) * inv - aa[0])
-            aa[1] += alpha * ((rates[1] - pr[1]) * inv - aa[1])
-            aa[2] += alpha * ((rates[2] - pr[2]) * inv - aa[2])
-        self._prev_rates = rates
+            aa[0] += alpha * ((w0 - pr[0]) * inv - aa[0])
+            aa[1] += alpha * ((w1 - pr[1]) * inv - aa[1])
+            aa[2] += alpha * ((w2 - pr[2]) * inv - aa[2])
+        self._prev_rates = rates = (w0, w1, w2)
 
         if now_s >= self._next_outer - 1e-9:
             dt_out = self._outer_dt if self._last_outer is None else now_s - self._last_outer
@@ -579,19 +631,25 @@ class Autopilot:
             if self._next_outer == -math.inf or now_s - self._next_outer > 10 * self._outer_dt:
                 self._next_outer = now_s
             self._next_outer += self._outer_dt
-            self._outer(now_s, est, max(dt_out, 1e-6))
+            if est is None:
+                est = Estimate(
+                    (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]), rates
+                )
+            self._outer(now_s, est, dt_out if dt_out > 1e-6 else 1e-6)
 
         if not self.armed:
             self._rate_ctl.reset()
             self.rotor_commands_rad_s = (0.0, 0.0, 0.0, 0.0)
             return self.rotor_commands_rad_s
-        if not self._rate_mode and now_s >= self._next_att - 1e-9:
-            self._next_att = max(self._next_att + self._att_dt, now_s)
+        rate_mode = self._rate_mode
+        if not rate_mode and now_s >= self._next_att - 1e-9:
+            na = self._next_att + self._att_dt
+            self._next_att = now_s if now_s > na else na
             self.rates_sp = attitude_rate_setpoint(
-                est.q_wxyz, self.q_sp, self.yawspeed_ff, self._att_gains
+                (x[6], x[7], x[8], x[9]), self.q_sp, self.yawspeed_ff, self._att_gains
             )
-        idle = self.collective_thrust <= 0.0 and not self._rate_mode
-        if idle:
+        collective = self.collective_thrust
+        if collective <= 0.0 and not rate_mode:  # idle
             self._rate_ctl.reset()
             torque = (0.0, 0.0, 0.0)
         else:
@@ -606,23 +664,22 @@ class Autopilot:
                 self._sat_neg,
             )
         self.torque_sp = torque
-        mix = mix_quad_x(self.collective_thrust, torque)
-        self._sat_pos, self._sat_neg = mix.saturated_pos, mix.saturated_neg
+        f0, f1, f2, f3, self._sat_pos, self._sat_neg = mix_quad_x_flat(collective, torque)
         w_max, w_idle = self._w_max, self._w_idle
-        f0, f1, f2, f3 = mix.thrust_fractions
         sq = math.sqrt
+        c0, c1, c2, c3 = w_max * sq(f0), w_max * sq(f1), w_max * sq(f2), w_max * sq(f3)
         self.rotor_commands_rad_s = cmd = (
-            max(w_max * sq(f0), w_idle),
-            max(w_max * sq(f1), w_idle),
-            max(w_max * sq(f2), w_idle),
-            max(w_max * sq(f3), w_idle),
+            w_idle if w_idle > c0 else c0,  # max(c, w_idle)
+            w_idle if w_idle > c1 else c1,
+            w_idle if w_idle > c2 else c2,
+            w_idle if w_idle > c3 else c3,
         )
         return cmd
 
     # ------------------------------------------------------------------ outer loop
 
     def _outer(self, now: float, est: Estimate, dt: float) -> None:
-        p = self.params
+        p = self._pv
         vel = est.velocity_ned_m_s
         # Velocity derivative (PX4 MPC_VELD_LP low-pass).
         pv = self._prev_vel
@@ -652,7 +709,7 @@ class Autopilot:
             self.position_sp = self.velocity_sp = self.accel_sp = (NAN, NAN, NAN)
             return
 
-        sp = self._sp if self.mode == FlightMode.OFFBOARD and self.offboard_signal_ok(now) else None
+        sp = self._sp if self.mode == _M_OFFBOARD and self.offboard_signal_ok(now) else None
         if isinstance(sp, AttitudeTarget):
             self._attitude_offboard(sp, est)
             return
@@ -660,7 +717,7 @@ class Autopilot:
         pos_sp, vel_sp, acc_sp, want_takeoff = self._navigate(now, est, sp, dt)
         self._takeoff_fsm(now, want_takeoff)
         g = self._pos_gains
-        if self.takeoff_state < TakeoffState.RAMPUP:
+        if self.takeoff_state < _T_RAMPUP:
             # On the ground, not taking off: idle thrust, level, integrators reset.
             self._pos_ctl.reset()
             self.collective_thrust = 0.0
@@ -669,9 +726,9 @@ class Autopilot:
             self.position_sp, self.velocity_sp, self.accel_sp = pos_sp, vel_sp, acc_sp
             return
         up = p["MPC_Z_VEL_MAX_UP"]
-        if self.mode == FlightMode.AUTO_TAKEOFF:
+        if self.mode == _M_AUTO_TAKEOFF:
             up = min(up, p["MPC_TKO_SPEED"])
-        flying = self.takeoff_state == TakeoffState.FLIGHT
+        flying = self.takeoff_state == _T_FLIGHT
         if not flying:
             up = self._ramp(dt, up)
             if self.landed:
@@ -697,9 +754,9 @@ class Autopilot:
 
     def _attitude_offboard(self, sp: AttitudeTarget, est: Estimate) -> None:
         self.position_sp = self.velocity_sp = self.accel_sp = (NAN, NAN, NAN)
-        if self.takeoff_state < TakeoffState.FLIGHT and sp.thrust > 0.0:
-            self.takeoff_state = TakeoffState.FLIGHT
-        self.collective_thrust = min(max(sp.thrust, 0.0), self.params["MPC_THR_MAX"])
+        if self.takeoff_state < _T_FLIGHT and sp.thrust > 0.0:
+            self.takeoff_state = _T_FLIGHT
+        self.collective_thrust = min(max(sp.thrust, 0.0), self._pv["MPC_THR_MAX"])
         if sp.q_wxyz is not None:
             w, x, y, z = sp.q_wxyz
             n = math.sqrt(w * w + x * x + y * y + z * z)
@@ -719,34 +776,34 @@ class Autopilot:
 
     def _ramp(self, dt: float, speed_up: float) -> float:
         """PX4 takeoff ramp: the upward speed limit rises from -g/MPC_Z_VEL_P_ACC."""
-        init = -GRAVITY_M_S2 / self.params["MPC_Z_VEL_P_ACC"]
-        ramp_t = self.params["MPC_TKO_RAMP_T"]
-        if self.takeoff_state != TakeoffState.RAMPUP:
+        init = -GRAVITY_M_S2 / self._pv["MPC_Z_VEL_P_ACC"]
+        ramp_t = self._pv["MPC_TKO_RAMP_T"]
+        if self.takeoff_state != _T_RAMPUP:
             return speed_up
         self._ramp_progress = 1.0 if ramp_t <= dt else self._ramp_progress + dt / ramp_t
         if self._ramp_progress >= 1.0:
-            self.takeoff_state = TakeoffState.FLIGHT
+            self.takeoff_state = _T_FLIGHT
             return speed_up
         return init + (speed_up - init) * self._ramp_progress
 
     def _takeoff_fsm(self, now: float, want_takeoff: bool) -> None:
         st = self.takeoff_state
         if not self.armed:
-            self.takeoff_state = TakeoffState.DISARMED
+            self.takeoff_state = _T_DISARMED
             return
-        if st == TakeoffState.DISARMED:
-            self.takeoff_state = TakeoffState.SPOOLUP
+        if st == _T_DISARMED:
+            self.takeoff_state = _T_SPOOLUP
             self._spoolup_at = now
             st = self.takeoff_state
-        if st == TakeoffState.SPOOLUP and now - self._spoolup_at >= self.params["MPC_SPOOLUP_TIME"]:
-            self.takeoff_state = st = TakeoffState.READY_FOR_TAKEOFF
-        if st == TakeoffState.READY_FOR_TAKEOFF and want_takeoff:
-            self.takeoff_state = TakeoffState.RAMPUP
+        if st == _T_SPOOLUP and now - self._spoolup_at >= self._pv["MPC_SPOOLUP_TIME"]:
+            self.takeoff_state = st = _T_READY_FOR_TAKEOFF
+        if st == _T_READY_FOR_TAKEOFF and want_takeoff:
+            self.takeoff_state = _T_RAMPUP
             self._ramp_progress = 0.0
-        elif st == TakeoffState.FLIGHT and self.landed:
-            self.takeoff_state = TakeoffState.READY_FOR_TAKEOFF
-        if self.takeoff_state < TakeoffState.RAMPUP and not self.landed:
-            self.takeoff_state = TakeoffState.FLIGHT
+        elif st == _T_FLIGHT and self.landed:
+            self.takeoff_state = _T_READY_FOR_TAKEOFF
+        if self.takeoff_state < _T_RAMPUP and not self.landed:
+            self.takeoff_state = _T_FLIGHT
 
     # ------------------------------------------------------------------ navigator
 
@@ -758,19 +815,19 @@ class Autopilot:
         brake = self._braking_point(pos, vel)
         mode = self.mode
         self._land_vz = vel[2]
-        if mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.OFFBOARD):
+        if mode in (_M_AUTO_LOITER, _M_POSCTL, _M_OFFBOARD):
             repo = self._reposition
-            if mode == FlightMode.AUTO_LOITER and repo is not None:
+            if mode == _M_AUTO_LOITER and repo is not None:
                 self._target = repo[0]
                 if repo[1] is not None:
                     self._yaw_sp = repo[1]
                 self._reposition = None
             else:
                 self._target = brake if not self.landed else pos
-        elif mode == FlightMode.AUTO_TAKEOFF:
+        elif mode == _M_AUTO_TAKEOFF:
             alt = self._takeoff_alt
             if alt is None:
-                alt = self.params["MIS_TAKEOFF_ALT"]
+                alt = self._pv["MIS_TAKEOFF_ALT"]
             target_d = self.home_ned_m[2] - alt
             base = brake if not self.landed else pos
             self._target = (
@@ -780,37 +837,37 @@ class Autopilot:
             )
             if self._takeoff_yaw is not None:
                 self._yaw_sp = self._takeoff_yaw
-        elif mode == FlightMode.AUTO_LAND:
+        elif mode == _M_AUTO_LAND:
             self._target = (brake[0], brake[1], NAN)
-        elif mode == FlightMode.AUTO_RTL:
-            self._rtl_phase = _RtlPhase.CLIMB
+        elif mode == _M_AUTO_RTL:
+            self._rtl_phase = _R_CLIMB
             self._rtl_phase_since = now
             self._target = self._rtl_target(brake)
 
     def _braking_point(self, pos: Vec3, vel: Vec3) -> Vec3:
-        a_xy = self.params["MPC_ACC_HOR"]
+        a_xy = self._pv["MPC_ACC_HOR"]
         sxy = math.hypot(vel[0], vel[1])
         k = sxy / (2.0 * a_xy)
-        a_z = self.params["MPC_ACC_DOWN_MAX"] if vel[2] > 0 else self.params["MPC_ACC_UP_MAX"]
+        a_z = self._pv["MPC_ACC_DOWN_MAX"] if vel[2] > 0 else self._pv["MPC_ACC_UP_MAX"]
         return (pos[0] + vel[0] * k, pos[1] + vel[1] * k, pos[2] + vel[2] * abs(vel[2]) / (2 * a_z))
 
     def _altitude(self, pos: Vec3) -> float:
         return self.home_ned_m[2] - pos[2]
 
     def _rtl_target(self, here: Vec3) -> Vec3:
-        p = self.params
+        p = self._pv
         h = self.home_ned_m
         ph = self._rtl_phase
-        if ph == _RtlPhase.CLIMB:
+        if ph == _R_CLIMB:
             return (here[0], here[1], min(here[2], h[2] - p["RTL_RETURN_ALT"]))
-        if ph == _RtlPhase.RETURN:
+        if ph == _R_RETURN:
             return (h[0], h[1], self._target[2])
-        if ph in (_RtlPhase.DESCEND, _RtlPhase.LOITER):
+        if ph in (_R_DESCEND, _R_LOITER):
             return (h[0], h[1], max(self._target[2], h[2] - p["RTL_DESCEND_ALT"]))
         return (h[0], h[1], NAN)
 
     def _reached(self, pos: Vec3, target: Vec3) -> bool:
-        p = self.params
+        p = self._pv
         ref = self._ref.pos
         if math.hypot(ref[0] - target[0], ref[1] - target[1]) > 0.05:
             return False
@@ -821,7 +878,7 @@ class Autopilot:
         return ok_xy and ok_z
 
     def _land_speed(self, pos: Vec3) -> float:
-        p = self.params
+        p = self._pv
         alt = self._altitude(pos)
         a1, a2 = p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"]
         fast, slow = p["MPC_Z_VEL_MAX_DN"], p["MPC_LAND_SPEED"]
@@ -835,10 +892,10 @@ class Autopilot:
         self, now: float, est: Estimate, sp: PositionTarget | None, dt: float
     ) -> tuple[Vec3, Vec3, Vec3, bool]:
         """Setpoint (pos, vel, acc; nan = uncontrolled) of the mode, and want-takeoff."""
-        p = self.params
+        p = self._pv
         pos = est.position_ned_m
         mode = self.mode
-        if mode == FlightMode.OFFBOARD and sp is not None:
+        if mode == _M_OFFBOARD and sp is not None:
             ps = sp.position_ned_m or (NAN, NAN, NAN)
             vs = sp.velocity_ned_m_s or (NAN, NAN, NAN)
             acs = sp.accel_ned_m_s2 or (NAN, NAN, NAN)
@@ -861,29 +918,29 @@ class Autopilot:
         target = self._target
         vz_target = 0.0
         want = False
-        if mode == FlightMode.AUTO_TAKEOFF:
+        if mode == _M_AUTO_TAKEOFF:
             want = True
             if not self.landed and self._reached(pos, target):
                 self._event(MavSeverity.INFO, "Takeoff complete")
-                self.mode = FlightMode.AUTO_LOITER
-        elif mode == FlightMode.AUTO_LAND:
+                self.mode = _M_AUTO_LOITER
+        elif mode == _M_AUTO_LAND:
             vz_target = self._land_speed(pos)
-        elif mode == FlightMode.AUTO_RTL:
+        elif mode == _M_AUTO_RTL:
             vz_target = self._rtl_step(now, pos)
             target = self._target
             want = False
-        if self.landed and mode != FlightMode.AUTO_TAKEOFF:
+        if self.landed and mode != _M_AUTO_TAKEOFF:
             # On the ground outside takeoff: stay put.
             self._ref.reset(pos, (0.0, 0.0, 0.0))
             return pos, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False
-        if self.takeoff_state != TakeoffState.FLIGHT:
+        if self.takeoff_state != _T_FLIGHT:
             # Spool-up and thrust ramp: position setpoint at the target, no feed-forward
             # (the ramped climb-rate limit shapes the lift-off, as in PX4); the reference
             # follows the vehicle and takes over once flying.
             self._ref.reset(pos, est.velocity_ned_m_s)
             return target, (NAN, NAN, NAN), (NAN, NAN, NAN), want
         v_xy = p["MPC_XY_CRUISE"]
-        v_up = p["MPC_TKO_SPEED"] if mode == FlightMode.AUTO_TAKEOFF else p["MPC_Z_VEL_MAX_UP"]
+        v_up = p["MPC_TKO_SPEED"] if mode == _M_AUTO_TAKEOFF else p["MPC_Z_VEL_MAX_UP"]
         rp, rv, ra = self._ref.step(
             target,
             vz_target,
@@ -901,29 +958,29 @@ class Autopilot:
         return rp, rv, ra, want
 
     def _rtl_step(self, now: float, pos: Vec3) -> float:
-        p = self.params
+        p = self._pv
         ph = self._rtl_phase
-        if ph == _RtlPhase.LAND:
+        if ph == _R_LAND:
             return self._land_speed(pos)
         if self._reached(pos, self._target):
-            if ph == _RtlPhase.LOITER:
+            if ph == _R_LOITER:
                 delay = p["RTL_LAND_DELAY"]
                 if delay < 0.0 or now - self._rtl_phase_since < delay:
                     return 0.0
             nxt = _RtlPhase(ph + 1)
             self._rtl_phase = nxt
             self._rtl_phase_since = now
-            if nxt == _RtlPhase.LAND:
+            if nxt == _R_LAND:
                 self._event(MavSeverity.INFO, "RTL: landing")
             self._target = self._rtl_target(self._target)
-            if nxt == _RtlPhase.LAND:
+            if nxt == _R_LAND:
                 return self._land_speed(pos)
         return 0.0
 
     # ------------------------------------------------------------------ detectors
 
     def _land_detector(self, now: float, vel: Vec3) -> None:
-        p = self.params
+        p = self._pv
         if not self.armed:
             self.landed = True
             self._contact_since = None
@@ -959,7 +1016,7 @@ class Autopilot:
                     self._event(MavSeverity.INFO, "Landing detected")
 
     def _auto_disarm(self, now: float) -> None:
-        p = self.params
+        p = self._pv
         if not self.landed:
             return
         if self.has_taken_off:
@@ -977,20 +1034,20 @@ class Autopilot:
             if now >= at:
                 self._pending = None
                 if action == 3:
-                    self.mode = FlightMode.AUTO_RTL
+                    self.mode = _M_AUTO_RTL
                     self._enter_mode(now, est)
                 elif action == 4:
-                    self.mode = FlightMode.AUTO_LAND
+                    self.mode = _M_AUTO_LAND
                     self._enter_mode(now, est)
                 else:
                     self._do_disarm(now, "failsafe")
             return
-        if self.mode != FlightMode.OFFBOARD or self.offboard_signal_ok(now):
+        if self.mode != _M_OFFBOARD or self.offboard_signal_ok(now):
             return
-        action = int(self.params["COM_OBL_RC_ACT"])
+        action = int(self._pv["COM_OBL_RC_ACT"])
         self._event(MavSeverity.CRITICAL, "Failsafe activated: no offboard signal, holding")
-        self.mode = FlightMode.AUTO_LOITER
+        self.mode = _M_AUTO_LOITER
         self.in_failsafe = True
         self._enter_mode(now, est)
         if action not in _FAILSAFE_HOLD_ACTIONS:
-            self._pending = (action, now + self.params["COM_FAIL_ACT_T"])
+            self._pending = (action, now + self._pv["COM_FAIL_ACT_T"])

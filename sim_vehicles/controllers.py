@@ -30,6 +30,7 @@ __all__ = [
     "constrain_xy",
     "limit_tilt",
     "mix_quad_x",
+    "mix_quad_x_flat",
     "thrust_to_attitude",
 ]
 
@@ -196,14 +197,20 @@ class PositionController:
             ez = (sz - pos[2]) * kz
             vz = vz + ez if vz == vz else ez
         if vx == vx and vy == vy:
-            vx, vy = constrain_xy((ex, ey), (vx - ex, vy - ey), vel_max_xy)
+            fx, fy = vx - ex, vy - ey
+            sx, sy = ex + fx, ey + fy
+            if math.hypot(sx, sy) <= vel_max_xy:  # constrain_xy's unconstrained case, inline
+                vx, vy = sx, sy
+            else:
+                vx, vy = constrain_xy((ex, ey), (fx, fy), vel_max_xy)
         if vz == vz:
             vz = -vel_max_up if vz < -vel_max_up else (vel_max_down if vz > vel_max_down else vz)
         self.vel_sp = (vx, vy, vz)
 
         # --- velocity control: PID, added to the acceleration feed-forward.
         vi = self.vel_int
-        vi[2] = min(max(vi[2], -GRAVITY_M_S2), GRAVITY_M_S2)
+        i2 = vi[2]
+        vi[2] = -GRAVITY_M_S2 if i2 < -GRAVITY_M_S2 else (GRAVITY_M_S2 if i2 > GRAVITY_M_S2 else i2)
         pxy, _, pz = g.vel_p
         dxy, _, dz = g.vel_d
         ax, ay, az = acc_ff
@@ -233,11 +240,14 @@ class PositionController:
         b0, b1, b2 = -ax, -ay, GRAVITY_M_S2 - az
         n = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
         bz = (0.0, 0.0, 1.0) if n < 1e-9 else (b0 / n, b1 / n, b2 / n)
-        bz = limit_tilt(bz, g.tilt_max_rad)
+        bz0, bz1, bz2 = limit_tilt(bz, g.tilt_max_rad)
         thrust_ned_z = az * (ht / GRAVITY_M_S2) - ht
-        cos_ned_body = bz[2]
-        collective = min(thrust_ned_z / cos_ned_body, -thr_min) if cos_ned_body > 0 else -thr_min
-        t0, t1, t2 = bz[0] * collective, bz[1] * collective, bz[2] * collective
+        collective = -thr_min
+        if bz2 > 0:
+            c = thrust_ned_z / bz2
+            if not collective < c:  # min(c, -thr_min)
+                collective = c
+        t0, t1, t2 = bz0 * collective, bz1 * collective, bz2 * collective
 
         # --- anti-windup and thrust saturation (PX4 _velocityControl).
         thr_max = g.thr_max
@@ -245,8 +255,12 @@ class PositionController:
             uz = 0.0
         txy = math.hypot(t0, t1)
         tmax2 = thr_max * thr_max
-        alloc_h = min(txy, g.thr_xy_margin)
-        t2 = max(t2, -math.sqrt(max(tmax2 - alloc_h * alloc_h, 0.0)))
+        margin = g.thr_xy_margin
+        alloc_h = margin if margin < txy else txy  # min(txy, margin)
+        rest = tmax2 - alloc_h * alloc_h
+        t2_min = -math.sqrt(0.0 if rest < 0.0 else rest)
+        if t2_min > t2:  # max(t2, t2_min)
+            t2 = t2_min
         txy_max2 = tmax2 - t2 * t2
         txy_max = math.sqrt(txy_max2) if txy_max2 > 0.0 else 0.0
         if txy > txy_max:
@@ -400,18 +414,30 @@ class RateController:
             gp[2] * e2 + ri[2] - gd[2] * ang_accel[2],
         )
         if not landed:
-            for k, e in ((0, e0), (1, e1), (2, e2)):
-                if (sat_pos[k] and e > 0.0) or (sat_neg[k] and e < 0.0):
-                    continue
-                # PX4 reduces integration for large errors (i_factor).
-                f = e * _INV_400_DEG
+            # Per axis: skip when saturated in the error's direction; PX4 reduces
+            # integration for large errors (i_factor); keep within the limit (unrolled).
+            lim = g.int_lim
+            if not ((sat_pos[0] and e0 > 0.0) or (sat_neg[0] and e0 < 0.0)):
+                f = e0 * _INV_400_DEG
                 f = 1.0 - f * f
-                if f <= 0.0:
-                    continue
-                v = ri[k] + f * gi[k] * e * dt
-                lim = g.int_lim[k]
-                if -lim < v < lim:
-                    ri[k] = v
+                if f > 0.0:
+                    v = ri[0] + f * gi[0] * e0 * dt
+                    if -lim[0] < v < lim[0]:
+                        ri[0] = v
+            if not ((sat_pos[1] and e1 > 0.0) or (sat_neg[1] and e1 < 0.0)):
+                f = e1 * _INV_400_DEG
+                f = 1.0 - f * f
+                if f > 0.0:
+                    v = ri[1] + f * gi[1] * e1 * dt
+                    if -lim[1] < v < lim[1]:
+                        ri[1] = v
+            if not ((sat_pos[2] and e2 > 0.0) or (sat_neg[2] and e2 < 0.0)):
+                f = e2 * _INV_400_DEG
+                f = 1.0 - f * f
+                if f > 0.0:
+                    v = ri[2] + f * gi[2] * e2 * dt
+                    if -lim[2] < v < lim[2]:
+                        ri[2] = v
         return out
 
 
@@ -479,6 +505,15 @@ def mix_quad_x(collective: float, torque: Vec3) -> MixerOutput:
     and pitch are reduced; yaw is added last and reduced to fit (with 15 % headroom at the
     top), and thrust reduced once more if needed. Unsaturated commands take a fast path.
     """
+    f0, f1, f2, f3, sat_pos, sat_neg = mix_quad_x_flat(collective, torque)
+    return MixerOutput((f0, f1, f2, f3), sat_pos, sat_neg)
+
+
+def mix_quad_x_flat(
+    collective: float, torque: Vec3
+) -> tuple[float, float, float, float, tuple[bool, bool, bool], tuple[bool, bool, bool]]:
+    """:func:`mix_quad_x` as a flat tuple ``(f0, f1, f2, f3, saturated_pos, saturated_neg)``
+    (the autopilot's rate loop: no :class:`MixerOutput` per call)."""
     tr, tp, ty = torque
     a = _SQRT1_2 * (tp - tr)
     b = _SQRT1_2 * (tr + tp)
@@ -496,7 +531,7 @@ def mix_quad_x(collective: float, torque: Vec3) -> MixerOutput:
         and 0.0 <= u2 + ty <= 1.0
         and 0.0 <= u3 + ty <= 1.0
     ):
-        return MixerOutput((u0, u1, u2, u3), _NO_SAT, _NO_SAT)
+        return (u0, u1, u2, u3, _NO_SAT, _NO_SAT)
     u = [collective * _THRUST[i] + tr * _ROLL[i] + tp * _PITCH[i] for i in range(4)]
     _desaturate(u, _THRUST, 0.0, 1.0, reduce_only=True)
     kr = _desaturate(u, _ROLL, 0.0, 1.0)
@@ -505,10 +540,14 @@ def mix_quad_x(collective: float, torque: Vec3) -> MixerOutput:
         u[i] += ty * _YAW[i]
     ky = _desaturate(u, _YAW, 0.0, 1.15)
     _desaturate(u, _THRUST, 0.0, 1.0, reduce_only=True)
-    f = tuple(min(max(v, 0.0), 1.0) for v in u)
     # Adding k times an axis' column changes that torque by k: the torque left unallocated
     # is -k, and a positive remainder means the axis is saturated upwards.
     eps = 1e-6
-    sat_pos = (kr < -eps, kp < -eps, ky < -eps)
-    sat_neg = (kr > eps, kp > eps, ky > eps)
-    return MixerOutput(f, sat_pos, sat_neg)  # type: ignore[arg-type]
+    return (
+        min(max(u[0], 0.0), 1.0),
+        min(max(u[1], 0.0), 1.0),
+        min(max(u[2], 0.0), 1.0),
+        min(max(u[3], 0.0), 1.0),
+        (kr < -eps, kp < -eps, ky < -eps),
+        (kr > eps, kp > eps, ky > eps),
+    )

@@ -27,7 +27,7 @@ whose step ends below the ground (down > 0) is put back on it at rest (zero velo
 rates, roll and pitch levelled, heading kept), which is an inelastic contact with enough
 friction to hold it; it lifts off as soon as its thrust exceeds its weight.
 
-:func:`step_flat` is the hot path (tuples of floats, ~15 µs per step); :func:`step` is the
+:func:`step_flat` is the hot path (tuples of floats, ~10 µs per step); :func:`step` is the
 same on :class:`RigidBodyState`; :class:`BatchedDynamics` steps many vehicles sharing one
 model at once with numpy and agrees with :func:`step_flat` to rounding.
 """
@@ -140,6 +140,11 @@ class ModelConstants:
     """1 / inertia per axis."""
     gyro_coupling: Vec3
     """(Iz − Iy, Ix − Iz, Iy − Ix): ω × Iω = (c_x q r, c_y r p, c_z p q)."""
+    rk4: tuple[float, ...]
+    """The coefficients of :func:`step_flat`, mass and inertia folded in: ``(k_T/m,
+    −d_x/m, −d_y/m, −d_z/m, −k_D/m, a k_T/I_x, a k_T/I_y, k_M k_T/I_z, g_x/I_x, g_y/I_y,
+    g_z/I_z, 1/τ_m)`` with ``d`` the linear drag, ``a`` :attr:`arm_xy_m` and ``g``
+    :attr:`gyro_coupling`."""
 
 
 @lru_cache(maxsize=64)
@@ -147,6 +152,8 @@ def model_constants(params: QuadrotorParams) -> ModelConstants:
     """The :class:`ModelConstants` of a parameter set (cached: params are frozen)."""
     lay = rotor_layout(params.arm_length_m)
     ix, iy, iz = (float(v) for v in params.inertia_kg_m2)
+    kt, m, ax = params.thrust_coeff_n_s2, params.mass_kg, lay[0][0]
+    dg = tuple(float(v) for v in params.linear_drag_n_s_m)
     return ModelConstants(
         mass_kg=params.mass_kg,
         inertia_kg_m2=tuple(float(v) for v in params.inertia_kg_m2),  # type: ignore[arg-type]
@@ -162,6 +169,20 @@ def model_constants(params: QuadrotorParams) -> ModelConstants:
         arm_xy_m=lay[0][0],
         inv_inertia=(1.0 / ix, 1.0 / iy, 1.0 / iz),
         gyro_coupling=(iz - iy, ix - iz, iy - ix),
+        rk4=(
+            kt / m,
+            -dg[0] / m,
+            -dg[1] / m,
+            -dg[2] / m,
+            -params.rotor_drag_coeff_s / m,
+            ax * kt / ix,
+            ax * kt / iy,
+            params.torque_coeff_m * kt / iz,
+            (iz - iy) / ix,
+            (ix - iz) / iy,
+            (iy - ix) / iz,
+            1.0 / params.motor_time_constant_s,
+        ),
     )
 
 
@@ -260,8 +281,14 @@ def step_flat(
     """One RK4 step of the flat state, then quaternion renormalisation and ground contact.
 
     The arithmetic is :func:`derivative` at the four RK4 stages, unrolled on local floats and
-    specialised to the quad-X layout (the position does not enter the derivative, so stages
-    carry 14 values). :class:`BatchedDynamics` and :func:`derivative` are the general forms.
+    specialised to the quad-X layout: the position does not enter the derivative, so stages
+    carry 14 values; the rotation matrix is built from doubled quaternion products (exactly
+    the products of :func:`derivative`); the mass and the inertia are folded into the force
+    and torque coefficients (:attr:`ModelConstants.rk4`); and the motor lag, linear with the
+    command held over the step, has its RK4 stage values in closed form (the same
+    polynomial in ``dt/τ`` the four stages compute). The result equals the general form to
+    rounding (tested against the previous implementation to 1e-9). :class:`BatchedDynamics`
+    and :func:`derivative` are the general forms.
 
     Parameters
     ----------
@@ -275,244 +302,162 @@ def step_flat(
         Step, s.
     c
         :func:`model_constants` of the vehicle.
+
+    Returns
+    -------
+    tuple of float
+        The 17-float state after the step.
     """
     w_max = c.rotor_speed_max_rad_s
-    u1 = min(max(omega_cmd[0], 0.0), w_max)
-    u2 = min(max(omega_cmd[1], 0.0), w_max)
-    u3 = min(max(omega_cmd[2], 0.0), w_max)
-    u4 = min(max(omega_cmd[3], 0.0), w_max)
+    u1, u2, u3, u4 = omega_cmd
+    u1 = 0.0 if u1 < 0.0 else (w_max if u1 > w_max else u1)
+    u2 = 0.0 if u2 < 0.0 else (w_max if u2 > w_max else u2)
+    u3 = 0.0 if u3 < 0.0 else (w_max if u3 > w_max else u3)
+    u4 = 0.0 if u4 < 0.0 else (w_max if u4 > w_max else u4)
     wn, we, wd = wind_ned
-    kt = c.thrust_coeff
-    km = c.torque_coeff_m
-    ax = c.arm_xy_m
-    dg0, dg1, dg2 = c.drag_n_s_m
-    krd = c.rotor_drag
-    inv_m = 1.0 / c.mass_kg
-    inv_ix, inv_iy, inv_iz = c.inv_inertia
-    cx, cy, cz = c.gyro_coupling
-    it = c.inv_tau_s
+    ktm, nd0, nd1, nd2, nkd, cp, cq, cr, gx, gy, gz, it = c.rk4
     g = GRAVITY_M_S2
     h = dt_s
     h2 = 0.5 * h
+    h6 = h / 6.0
 
     (pn0, pe0, pd0, vn0, ve0, vd0, qw0, qx0, qy0, qz0, p0, q0, r0, o10, o20, o30, o40) = x
-    vn, ve, vd, qw, qx, qy, qz, p, q, r, o1, o2, o3, o4 = (
-        vn0,
-        ve0,
-        vd0,
-        qw0,
-        qx0,
-        qy0,
-        qz0,
-        p0,
-        q0,
-        r0,
-        o10,
-        o20,
-        o30,
-        o40,
-    )
+    # Motor lag: o' = (u - o)/tau with u held. The RK4 stages see o0 + c_k (u - o0).
+    a2 = h2 * it
+    a3 = a2 - a2 * a2
+    a4 = 2.0 * (a2 - a3 * a2)
+    af = h6 * it * (6.0 - 2.0 * a2 - 2.0 * a3 - a4)
+    e1, e2, e3, e4 = u1 - o10, u2 - o20, u3 - o30, u4 - o40
+    so0 = o10 + o20 + o30 + o40
+    se = e1 + e2 + e3 + e4
+
     # Stage 1.
-    pn1, pe1, pd1 = vn, ve, vd
-    t1 = kt * o1 * o1
-    t2 = kt * o2 * o2
-    t3 = kt * o3 * o3
-    t4 = kt * o4 * o4
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    an = vn - wn
-    ae = ve - we
-    ad = vd - wd
-    kd = krd * (o1 + o2 + o3 + o4)
-    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
-    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
-    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
-    dvn1 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
-    dve1 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    dvd1 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    dp1 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
-    dq1 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
-    dr1 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    vn, ve, vd, qw, qx, qy, qz, p, q, r = vn0, ve0, vd0, qw0, qx0, qy0, qz0, p0, q0, r0
+    s1, s2, s3, s4 = o10 * o10, o20 * o20, o30 * o30, o40 * o40
+    x2, y2, z2 = qx + qx, qy + qy, qz + qz
+    xx, yy, zz = qx * x2, qy * y2, qz * z2
+    xy, xz, yz = qx * y2, qx * z2, qy * z2
+    wx, wy, wz = qw * x2, qw * y2, qw * z2
+    r00, r01, r02 = 1.0 - (yy + zz), xy - wz, xz + wy
+    r10, r11, r12 = xy + wz, 1.0 - (xx + zz), yz - wx
+    r20, r21, r22 = xz - wy, yz + wx, 1.0 - (xx + yy)
+    an, ae, ad = vn - wn, ve - we, vd - wd
+    k = nkd * so0
+    fx = (nd0 + k) * (r00 * an + r10 * ae + r20 * ad)
+    fy = (nd1 + k) * (r01 * an + r11 * ae + r21 * ad)
+    fz = nd2 * (r02 * an + r12 * ae + r22 * ad) - ktm * (s1 + s2 + s3 + s4)
+    dvn1 = r00 * fx + r01 * fy + r02 * fz
+    dve1 = r10 * fx + r11 * fy + r12 * fz
+    dvd1 = r20 * fx + r21 * fy + r22 * fz + g
+    d21, d34 = s2 - s1, s3 - s4
+    dp1 = cp * (d21 + d34) - gx * q * r
+    dq1 = cq * (d34 - d21) - gy * r * p
+    dr1 = cr * ((s1 + s2) - (s3 + s4)) - gz * p * q
     dqw1 = -0.5 * (qx * p + qy * q + qz * r)
     dqx1 = 0.5 * (qw * p + qy * r - qz * q)
     dqy1 = 0.5 * (qw * q - qx * r + qz * p)
     dqz1 = 0.5 * (qw * r + qx * q - qy * p)
-    do11 = (u1 - o1) * it
-    do21 = (u2 - o2) * it
-    do31 = (u3 - o3) * it
-    do41 = (u4 - o4) * it
-    vn = vn0 + h2 * dvn1
-    ve = ve0 + h2 * dve1
-    vd = vd0 + h2 * dvd1
-    qw = qw0 + h2 * dqw1
-    qx = qx0 + h2 * dqx1
-    qy = qy0 + h2 * dqy1
-    qz = qz0 + h2 * dqz1
-    p = p0 + h2 * dp1
-    q = q0 + h2 * dq1
-    r = r0 + h2 * dr1
-    o1 = o10 + h2 * do11
-    o2 = o20 + h2 * do21
-    o3 = o30 + h2 * do31
-    o4 = o40 + h2 * do41
+    vn, ve, vd = vn0 + h2 * dvn1, ve0 + h2 * dve1, vd0 + h2 * dvd1
+    qw, qx, qy, qz = qw0 + h2 * dqw1, qx0 + h2 * dqx1, qy0 + h2 * dqy1, qz0 + h2 * dqz1
+    p, q, r = p0 + h2 * dp1, q0 + h2 * dq1, r0 + h2 * dr1
     # Stage 2.
-    pn2, pe2, pd2 = vn, ve, vd
-    t1 = kt * o1 * o1
-    t2 = kt * o2 * o2
-    t3 = kt * o3 * o3
-    t4 = kt * o4 * o4
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    an = vn - wn
-    ae = ve - we
-    ad = vd - wd
-    kd = krd * (o1 + o2 + o3 + o4)
-    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
-    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
-    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
-    dvn2 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
-    dve2 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    dvd2 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    dp2 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
-    dq2 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
-    dr2 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    o1, o2, o3, o4 = o10 + a2 * e1, o20 + a2 * e2, o30 + a2 * e3, o40 + a2 * e4
+    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    x2, y2, z2 = qx + qx, qy + qy, qz + qz
+    xx, yy, zz = qx * x2, qy * y2, qz * z2
+    xy, xz, yz = qx * y2, qx * z2, qy * z2
+    wx, wy, wz = qw * x2, qw * y2, qw * z2
+    r00, r01, r02 = 1.0 - (yy + zz), xy - wz, xz + wy
+    r10, r11, r12 = xy + wz, 1.0 - (xx + zz), yz - wx
+    r20, r21, r22 = xz - wy, yz + wx, 1.0 - (xx + yy)
+    an, ae, ad = vn - wn, ve - we, vd - wd
+    k = nkd * (so0 + a2 * se)
+    fx = (nd0 + k) * (r00 * an + r10 * ae + r20 * ad)
+    fy = (nd1 + k) * (r01 * an + r11 * ae + r21 * ad)
+    fz = nd2 * (r02 * an + r12 * ae + r22 * ad) - ktm * (s1 + s2 + s3 + s4)
+    dvn2 = r00 * fx + r01 * fy + r02 * fz
+    dve2 = r10 * fx + r11 * fy + r12 * fz
+    dvd2 = r20 * fx + r21 * fy + r22 * fz + g
+    d21, d34 = s2 - s1, s3 - s4
+    dp2 = cp * (d21 + d34) - gx * q * r
+    dq2 = cq * (d34 - d21) - gy * r * p
+    dr2 = cr * ((s1 + s2) - (s3 + s4)) - gz * p * q
     dqw2 = -0.5 * (qx * p + qy * q + qz * r)
     dqx2 = 0.5 * (qw * p + qy * r - qz * q)
     dqy2 = 0.5 * (qw * q - qx * r + qz * p)
     dqz2 = 0.5 * (qw * r + qx * q - qy * p)
-    do12 = (u1 - o1) * it
-    do22 = (u2 - o2) * it
-    do32 = (u3 - o3) * it
-    do42 = (u4 - o4) * it
-    vn = vn0 + h2 * dvn2
-    ve = ve0 + h2 * dve2
-    vd = vd0 + h2 * dvd2
-    qw = qw0 + h2 * dqw2
-    qx = qx0 + h2 * dqx2
-    qy = qy0 + h2 * dqy2
-    qz = qz0 + h2 * dqz2
-    p = p0 + h2 * dp2
-    q = q0 + h2 * dq2
-    r = r0 + h2 * dr2
-    o1 = o10 + h2 * do12
-    o2 = o20 + h2 * do22
-    o3 = o30 + h2 * do32
-    o4 = o40 + h2 * do42
+    vn2, ve2, vd2 = vn, ve, vd
+    vn, ve, vd = vn0 + h2 * dvn2, ve0 + h2 * dve2, vd0 + h2 * dvd2
+    qw, qx, qy, qz = qw0 + h2 * dqw2, qx0 + h2 * dqx2, qy0 + h2 * dqy2, qz0 + h2 * dqz2
+    p, q, r = p0 + h2 * dp2, q0 + h2 * dq2, r0 + h2 * dr2
     # Stage 3.
-    pn3, pe3, pd3 = vn, ve, vd
-    t1 = kt * o1 * o1
-    t2 = kt * o2 * o2
-    t3 = kt * o3 * o3
-    t4 = kt * o4 * o4
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    an = vn - wn
-    ae = ve - we
-    ad = vd - wd
-    kd = krd * (o1 + o2 + o3 + o4)
-    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
-    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
-    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
-    dvn3 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
-    dve3 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    dvd3 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    dp3 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
-    dq3 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
-    dr3 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    o1, o2, o3, o4 = o10 + a3 * e1, o20 + a3 * e2, o30 + a3 * e3, o40 + a3 * e4
+    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    x2, y2, z2 = qx + qx, qy + qy, qz + qz
+    xx, yy, zz = qx * x2, qy * y2, qz * z2
+    xy, xz, yz = qx * y2, qx * z2, qy * z2
+    wx, wy, wz = qw * x2, qw * y2, qw * z2
+    r00, r01, r02 = 1.0 - (yy + zz), xy - wz, xz + wy
+    r10, r11, r12 = xy + wz, 1.0 - (xx + zz), yz - wx
+    r20, r21, r22 = xz - wy, yz + wx, 1.0 - (xx + yy)
+    an, ae, ad = vn - wn, ve - we, vd - wd
+    k = nkd * (so0 + a3 * se)
+    fx = (nd0 + k) * (r00 * an + r10 * ae + r20 * ad)
+    fy = (nd1 + k) * (r01 * an + r11 * ae + r21 * ad)
+    fz = nd2 * (r02 * an + r12 * ae + r22 * ad) - ktm * (s1 + s2 + s3 + s4)
+    dvn3 = r00 * fx + r01 * fy + r02 * fz
+    dve3 = r10 * fx + r11 * fy + r12 * fz
+    dvd3 = r20 * fx + r21 * fy + r22 * fz + g
+    d21, d34 = s2 - s1, s3 - s4
+    dp3 = cp * (d21 + d34) - gx * q * r
+    dq3 = cq * (d34 - d21) - gy * r * p
+    dr3 = cr * ((s1 + s2) - (s3 + s4)) - gz * p * q
     dqw3 = -0.5 * (qx * p + qy * q + qz * r)
     dqx3 = 0.5 * (qw * p + qy * r - qz * q)
     dqy3 = 0.5 * (qw * q - qx * r + qz * p)
     dqz3 = 0.5 * (qw * r + qx * q - qy * p)
-    do13 = (u1 - o1) * it
-    do23 = (u2 - o2) * it
-    do33 = (u3 - o3) * it
-    do43 = (u4 - o4) * it
-    vn = vn0 + h * dvn3
-    ve = ve0 + h * dve3
-    vd = vd0 + h * dvd3
-    qw = qw0 + h * dqw3
-    qx = qx0 + h * dqx3
-    qy = qy0 + h * dqy3
-    qz = qz0 + h * dqz3
-    p = p0 + h * dp3
-    q = q0 + h * dq3
-    r = r0 + h * dr3
-    o1 = o10 + h * do13
-    o2 = o20 + h * do23
-    o3 = o30 + h * do33
-    o4 = o40 + h * do43
+    vn3, ve3, vd3 = vn, ve, vd
+    vn, ve, vd = vn0 + h * dvn3, ve0 + h * dve3, vd0 + h * dvd3
+    qw, qx, qy, qz = qw0 + h * dqw3, qx0 + h * dqx3, qy0 + h * dqy3, qz0 + h * dqz3
+    p, q, r = p0 + h * dp3, q0 + h * dq3, r0 + h * dr3
     # Stage 4.
-    pn4, pe4, pd4 = vn, ve, vd
-    t1 = kt * o1 * o1
-    t2 = kt * o2 * o2
-    t3 = kt * o3 * o3
-    t4 = kt * o4 * o4
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    an = vn - wn
-    ae = ve - we
-    ad = vd - wd
-    kd = krd * (o1 + o2 + o3 + o4)
-    fx = -(dg0 + kd) * (r00 * an + r10 * ae + r20 * ad)
-    fy = -(dg1 + kd) * (r01 * an + r11 * ae + r21 * ad)
-    fz = -dg2 * (r02 * an + r12 * ae + r22 * ad) - (t1 + t2 + t3 + t4)
-    dvn4 = (r00 * fx + r01 * fy + r02 * fz) * inv_m
-    dve4 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    dvd4 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    dp4 = (ax * (t2 + t3 - t1 - t4) - cx * q * r) * inv_ix
-    dq4 = (ax * (t1 + t3 - t2 - t4) - cy * r * p) * inv_iy
-    dr4 = (km * (t1 + t2 - t3 - t4) - cz * p * q) * inv_iz
+    o1, o2, o3, o4 = o10 + a4 * e1, o20 + a4 * e2, o30 + a4 * e3, o40 + a4 * e4
+    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    x2, y2, z2 = qx + qx, qy + qy, qz + qz
+    xx, yy, zz = qx * x2, qy * y2, qz * z2
+    xy, xz, yz = qx * y2, qx * z2, qy * z2
+    wx, wy, wz = qw * x2, qw * y2, qw * z2
+    r00, r01, r02 = 1.0 - (yy + zz), xy - wz, xz + wy
+    r10, r11, r12 = xy + wz, 1.0 - (xx + zz), yz - wx
+    r20, r21, r22 = xz - wy, yz + wx, 1.0 - (xx + yy)
+    an, ae, ad = vn - wn, ve - we, vd - wd
+    k = nkd * (so0 + a4 * se)
+    fx = (nd0 + k) * (r00 * an + r10 * ae + r20 * ad)
+    fy = (nd1 + k) * (r01 * an + r11 * ae + r21 * ad)
+    fz = nd2 * (r02 * an + r12 * ae + r22 * ad) - ktm * (s1 + s2 + s3 + s4)
+    dvn4 = r00 * fx + r01 * fy + r02 * fz
+    dve4 = r10 * fx + r11 * fy + r12 * fz
+    dvd4 = r20 * fx + r21 * fy + r22 * fz + g
+    d21, d34 = s2 - s1, s3 - s4
+    dp4 = cp * (d21 + d34) - gx * q * r
+    dq4 = cq * (d34 - d21) - gy * r * p
+    dr4 = cr * ((s1 + s2) - (s3 + s4)) - gz * p * q
     dqw4 = -0.5 * (qx * p + qy * q + qz * r)
     dqx4 = 0.5 * (qw * p + qy * r - qz * q)
     dqy4 = 0.5 * (qw * q - qx * r + qz * p)
     dqz4 = 0.5 * (qw * r + qx * q - qy * p)
-    do14 = (u1 - o1) * it
-    do24 = (u2 - o2) * it
-    do34 = (u3 - o3) * it
-    do44 = (u4 - o4) * it
 
-    h6 = h / 6.0
     qw = qw0 + h6 * (dqw1 + 2.0 * (dqw2 + dqw3) + dqw4)
     qx = qx0 + h6 * (dqx1 + 2.0 * (dqx2 + dqx3) + dqx4)
     qy = qy0 + h6 * (dqy1 + 2.0 * (dqy2 + dqy3) + dqy4)
     qz = qz0 + h6 * (dqz1 + 2.0 * (dqz2 + dqz3) + dqz4)
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-    pn = pn0 + h6 * (pn1 + 2.0 * (pn2 + pn3) + pn4)
-    pe = pe0 + h6 * (pe1 + 2.0 * (pe2 + pe3) + pe4)
-    pd = pd0 + h6 * (pd1 + 2.0 * (pd2 + pd3) + pd4)
-    o1 = o10 + h6 * (do11 + 2.0 * (do12 + do13) + do14)
-    o2 = o20 + h6 * (do21 + 2.0 * (do22 + do23) + do24)
-    o3 = o30 + h6 * (do31 + 2.0 * (do32 + do33) + do34)
-    o4 = o40 + h6 * (do41 + 2.0 * (do42 + do43) + do44)
+    # Position: its stage derivatives are the stage velocities (stage 1: v0, stage 4: vn).
+    pn = pn0 + h6 * (vn0 + 2.0 * (vn2 + vn3) + vn)
+    pe = pe0 + h6 * (ve0 + 2.0 * (ve2 + ve3) + ve)
+    pd = pd0 + h6 * (vd0 + 2.0 * (vd2 + vd3) + vd)
+    o1, o2, o3, o4 = o10 + af * e1, o20 + af * e2, o30 + af * e3, o40 + af * e4
     if pd > 0.0:
         # Below the ground: put the vehicle back on it, at rest and level, keeping heading.
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))

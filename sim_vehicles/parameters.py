@@ -11,7 +11,7 @@ Defaults are PX4's (v1.14/v1.15 multicopter) except where this airframe is tuned
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from enum import Enum
 from typing import Literal
@@ -254,6 +254,14 @@ class ParameterStore:
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]
+
+    @property
+    def values(self) -> Mapping[str, float]:
+        """Name → current value, live (read it, never write it: :meth:`set` validates).
+
+        For hot loops: a plain mapping lookup instead of a method call per read.
+        """
+        return self._values
 
     def set(self, name: str, value: float, *, allow_read_only: bool = False) -> ParamSetResult:
         """Validate and set; the store is unchanged unless the result is ``OK``."""

@@ -19,7 +19,7 @@ steps; nothing here reads a clock.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -227,6 +227,7 @@ class SimVehicle:
         self._x_prev = self._x
         self._inv_weight = 1.0 / (self.model.mass_kg * GRAVITY_M_S2)
         self._wind_ned: Vec3 = (0.0, 0.0, 0.0)
+        self._wind_const = self.wind_field.constant_ned_m_s
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle_id: int, **kwargs: object) -> SimVehicle:
@@ -286,34 +287,51 @@ class SimVehicle:
         call this, integrate, then :meth:`finish_step`. :meth:`step` does all three.
         """
         t = self._k * self.dt_s
-        ap = self.autopilot
-        if ap.due(t):
-            ap.battery_remaining = self.battery.remaining
-            cmd = ap.update(t, self.estimate())
-        else:
-            cmd = ap.rotor_commands_rad_s  # held between rate-loop samples
-        self._wind_ned = w = self.wind_field.wind_ned_m_s(t + self._wind_offset)
+        cmd = self.autopilot.update_flat(t, self._x)  # held between rate-loop samples
+        w = self._wind_const
+        if w is None:
+            w = self.wind_field.wind_ned_m_s(t + self._wind_offset)
+        self._wind_ned = w
         return cmd, w
 
     def finish_step(self, new_state: tuple[float, ...]) -> None:
         """Accept the integrated state of the step prepared by :meth:`prepare_step`."""
         self._x_prev = self._x
         self._x = new_state if type(new_state) is tuple else tuple(new_state)
-        self._k += 1
-        if self._k % _BATTERY_EVERY_STEPS == 0:
-            # The battery integrates slowly: every few steps, over their duration.
-            o1, o2, o3, o4 = new_state[13], new_state[14], new_state[15], new_state[16]
-            thrust = self._consts.thrust_coeff * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
-            self.battery.step(
-                self.dt_s * _BATTERY_EVERY_STEPS,
-                thrust * self._inv_weight,
-                self.autopilot.armed,
-            )
+        self._k = k = self._k + 1
+        if k % _BATTERY_EVERY_STEPS == 0:
+            self._battery_step(new_state)
+
+    def _battery_step(self, x: Sequence[float]) -> None:
+        # The battery integrates slowly: every few steps, over their duration. The
+        # autopilot's pre-arm check reads the charge, which changes only here.
+        o1, o2, o3, o4 = x[13], x[14], x[15], x[16]
+        thrust = self._consts.thrust_coeff * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+        b = self.battery
+        b.step(self.dt_s * _BATTERY_EVERY_STEPS, thrust * self._inv_weight, self.autopilot.armed)
+        self.autopilot.battery_remaining = b.remaining
 
     def step(self) -> None:
-        """Advance one fixed physics step (autopilot, wind, RK4, battery)."""
-        cmd, wind = self.prepare_step()
-        self.finish_step(step_flat(self._x, cmd, wind, self.dt_s, self._consts))
+        """Advance one fixed physics step (autopilot, wind, RK4, battery).
+
+        :meth:`prepare_step`, :func:`~sim_vehicles.dynamics.step_flat` and
+        :meth:`finish_step` written out (this is the hot path of both harnesses).
+        """
+        k = self._k
+        dt = self.dt_s
+        t = k * dt
+        x = self._x
+        ap = self.autopilot
+        cmd = ap.update_flat(t, x) if t >= ap._next_inner - 1e-9 else ap.rotor_commands_rad_s
+        w = self._wind_const
+        if w is None:
+            w = self.wind_field.wind_ned_m_s(t + self._wind_offset)
+        self._wind_ned = w
+        self._x_prev = x
+        self._x = x = step_flat(x, cmd, w, dt, self._consts)
+        self._k = k = k + 1
+        if k % _BATTERY_EVERY_STEPS == 0:
+            self._battery_step(x)
 
     def run_for(self, duration_s: float) -> None:
         """Step for ``duration_s`` of simulation time (rounded to whole steps)."""

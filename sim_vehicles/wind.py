@@ -252,6 +252,14 @@ class WindField:
             su + gu + tw,
         )
 
+    @property
+    def constant_ned_m_s(self) -> Vec3 | None:
+        """The wind in NED, m/s, when it does not depend on time (no gusts, no turbulence),
+        else ``None``."""
+        if not self._turbulent and not self.params.gusts:
+            return self._steady_ned
+        return None
+
     def wind_ned_m_s(self, t_s: float) -> Vec3:
         """Total wind at ``t_s`` in NED, m/s."""
         if not self._turbulent and not self.params.gusts:
