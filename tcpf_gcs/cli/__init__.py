@@ -26,6 +26,7 @@ _COMMANDS = (
     "topology",
     "plan",
     "simulate",
+    "montecarlo",
     "report",
     "fleet_commands",
     "monitor",
