@@ -61,6 +61,9 @@ class _Received(NamedTuple):
     received_s: float
 
 
+_new_tuple = tuple.__new__
+
+
 class InProcessBus:
     """The lockstep stand-in for a Zenoh session: typed messages between in-process agents.
 
@@ -79,18 +82,22 @@ class InProcessBus:
         """(time, sender, mission time, level, text) of every Event published."""
 
     def publish(self, sender_id: int, body: Any, *, mission_time_s: float = math.nan) -> None:
-        if isinstance(body, Event):
+        kind = type(body)
+        if kind is Event:
             self.events.append(
                 (self._clock.t_s, sender_id, mission_time_s, int(body.level), body.text)
             )
-        rx = _Received(_Header(sender_id, mission_time_s), body, self._clock.monotonic())
-        self._queue.append((type(body), rx))
+        # _Received(_Header(...), ...) without the named tuples' Python-level __new__ (the
+        # same tuples; ~1 µs of every agent tick).
+        header = _new_tuple(_Header, (sender_id, mission_time_s))
+        self._queue.append((kind, _new_tuple(_Received, (header, body, self._clock.t_s))))
 
     def flush(self) -> None:
         """Deliver the messages of the round."""
         queue, self._queue = self._queue, []
+        handlers = self._handlers
         for kind, rx in queue:
-            for h in self._handlers.get(kind, ()):
+            for h in handlers.get(kind, ()):
                 h(rx)
 
     def on(self, kind: type, handler: Callable[[Any], None]) -> None:

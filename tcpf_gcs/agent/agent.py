@@ -47,6 +47,7 @@ from tcpf_gcs.agent.link import (
 )
 from tcpf_gcs.agent.pathfollow import (
     position_setpoint,
+    position_setpoint_from_trajectory,
     rates_setpoint,
     reference_from_trajectory,
 )
@@ -192,6 +193,7 @@ class Agent:
         self._telemetry_every = self.config.telemetry_every
         self._epsilon_m_s = scenario.mission.gains.epsilon_m_s
         self._max_accel_m_s2 = self.config.gains.max_accel_m_s2
+        self._rates_controller = self.config.controller == "rates"
         self._desired_gamma = math.nan  # the γ of _desired_value (NaN: none yet)
         self._desired_value: tuple[Vec3, Vec3, Vec3] = (_NAN3, _NAN3, _NAN3)
         self._sp_text_of: object = _NO_SETPOINT  # the setpoint _sp_text was formatted for
@@ -319,7 +321,9 @@ class Agent:
             self._link_lost_at = now
         if self.frames is None and st is not None and st.ekf_origin is not None:
             self.frames = FrameMap(self.scenario.mission.origin.geodetic, st.ekf_origin)
-        mission_t = self.mission_time()
+        clock = self.clock
+        t0_ns = self.t0_ns  # mission_time(), inline (it is read twice a tick)
+        mission_t = math.nan if t0_ns is None else (clock.wall_ns() - t0_ns) / 1e9
         self._update_vehicle(st, link_ok, now)
         self._drain_inbox(now, mission_t)
         self._process_commands(st, mission_t)
@@ -340,8 +344,9 @@ class Agent:
         if self.phase in _TO_START and mission_t >= 0.0:
             self._start_running()
         if self.coordinator is not None and self.phase in _COORDINATING:
-            # Fresh mission time: γ is published for the instant it is computed for.
-            mission_t = self.mission_time()  # (also the time logged for this tick)
+            # Fresh mission time: γ is published for the instant it is computed for (also the
+            # time logged for this tick). A running coordinator has a mission start.
+            mission_t = (clock.wall_ns() - self.t0_ns) / 1e9  # type: ignore[operator]
             if not link_ok:
                 self._suspend(mission_t)
             elif self._suspended and not math.isnan(self._p_enu[0]):
@@ -379,17 +384,20 @@ class Agent:
 
     def _drain_inbox(self, now: float, mission_t: float) -> None:
         inbox = self._inbox
+        if not inbox:
+            return
+        offer = self.emulator.offer
+        isnan = math.isnan
         while inbox:
             sender, g, gd, sent_t, rx_s = inbox.popleft()
-            if math.isnan(sent_t):
+            if isnan(sent_t):
                 continue
-            if math.isnan(mission_t):
+            if isnan(mission_t):
                 # No mission start known here, but neighbours fly one: remember them (rejoin).
                 wall_rx = self.clock.wall_ns() - round((now - rx_s) * 1e9)
                 self._heard.append((wall_rx, sent_t, sender, g, gd))
                 continue
-            arrived = mission_t - (now - rx_s)
-            self.emulator.offer(sender, g, gd, sent_t, arrived)
+            offer(sender, g, gd, sent_t, mission_t - (now - rx_s))  # arrival, mission time
 
     # ------------------------------------------------------------------ rejoining
 
@@ -585,6 +593,18 @@ class Agent:
         else:
             pd, pd_dot, pd_ddot = self._desired(c.gamma)
             fr = self.frames
+            if not self._rates_controller:
+                sp = position_setpoint_from_trajectory(
+                    fr.point_to_ned(pd),
+                    fr.vector_to_ned(pd_dot),
+                    fr.vector_to_ned(pd_ddot),
+                    c.gamma_dot,
+                    c.gamma_ddot,
+                    self.yaw_rad,
+                    self._max_accel_m_s2,
+                )
+                self._stream(sp, now)
+                return
             ref = reference_from_trajectory(
                 fr.point_to_ned(pd),
                 fr.vector_to_ned(pd_dot),
@@ -594,7 +614,7 @@ class Agent:
                 self.yaw_rad,
                 max_accel_m_s2=self._max_accel_m_s2,
             )
-            if self.config.controller == "rates" and st is not None:
+            if st is not None:
                 hover = self.link.hover_thrust()
                 sp = rates_setpoint(
                     ref,
@@ -606,6 +626,10 @@ class Agent:
                 )
             else:
                 sp = position_setpoint(ref)
+        self._stream(sp, now)
+
+    def _stream(self, sp: PositionTarget | AttitudeTarget, now: float) -> None:
+        """Send ``sp`` to the vehicle (and note a stall of the stream before it)."""
         if now - self._last_sp_s > _SETPOINT_GAP_S:
             self._sp_gap_at = now  # our stream stalled: a failsafe that follows is ours
         self._last_sp_s = now

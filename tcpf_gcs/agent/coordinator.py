@@ -15,6 +15,7 @@ with the sample's own γ̇_j (``extrapolate``; it removes most of the effect of 
 
 from __future__ import annotations
 
+import bisect
 import collections
 import heapq
 import math
@@ -99,6 +100,68 @@ class LinkStats:
         }
 
 
+class ScheduleTable:
+    """One vehicle's view of a :class:`~tcpf_gcs.topology.Schedule` at float mission times.
+
+    :meth:`slot`, :meth:`switch_after`, :attr:`rows` and :attr:`active` give what
+    ``Schedule.slot_index_at``, ``next_switch_after_s``, ``neighbours_at(me, ·)`` and
+    ``is_active(me, ·, ·)`` give, by the same operations on the same floats, without their
+    per-call dispatch (the agent asks two to four times per tick; each call there costs about
+    a microsecond). ``tests/agent/test_tick_equivalence.py`` compares them.
+
+    Parameters
+    ----------
+    schedule
+        The link schedule.
+    me
+        The receiving vehicle.
+    """
+
+    __slots__ = ("active", "me", "period", "periodic", "rows", "schedule", "starts")
+
+    def __init__(self, schedule: Schedule, me: int) -> None:
+        self.schedule = schedule
+        self.me = me
+        self.periodic = schedule.periodic
+        self.period = float(schedule.period_s)
+        self.starts = [float(s) for s in schedule.starts_s]
+        graphs = [s.graph for s in schedule.slots]
+        rows = [g.neighbours(me) for g in graphs]
+        rows.append(schedule.tail.neighbours(me) if schedule.tail is not None else ())
+        self.rows: tuple[tuple[int, ...], ...] = tuple(rows)
+        """Sorted in-neighbours of ``me`` per slot, the tail last (index ``-1``)."""
+        self.active: tuple[frozenset[int], ...] = tuple(frozenset(r) for r in rows)
+        """The same as sets: j ∈ ``active[slot(t)]`` ⟺ edge (me, j) is active at t."""
+
+    def slot(self, t_s: float) -> int:
+        """``Schedule.slot_index_at(t_s)``, with ``-1`` (the tail row) for ``None``."""
+        if type(t_s) is not float or t_s < 0:  # exact times, errors: the schedule's own path
+            k = self.schedule.slot_index_at(t_s)
+            return -1 if k is None else k
+        if self.periodic:
+            t_s = math.fmod(t_s, self.period)
+        elif t_s >= self.period:
+            return -1
+        return bisect.bisect_right(self.starts, t_s) - 1
+
+    def switch_after(self, t_s: float) -> float:
+        """``Schedule.next_switch_after_s(t_s)``."""
+        P = self.period
+        starts = self.starts
+        eps = 1e-9
+        if self.periodic:
+            q = math.floor((t_s + eps) / P)
+            local = t_s - q * P
+            k = bisect.bisect_right(starts, local + eps)
+            return q * P + (starts[k] if k < len(starts) else P)
+        if t_s >= P - eps:
+            return math.inf
+        if t_s < 0.0:
+            return 0.0
+        k = bisect.bisect_right(starts, t_s + eps)
+        return starts[k] if k < len(starts) else P
+
+
 class LinkEmulator:
     """The receive side of vehicle ``me``'s links.
 
@@ -127,13 +190,18 @@ class LinkEmulator:
         self.schedule = schedule
         self._default = default
         self._settings = dict(settings or {})
+        self._lossy = default.loss > 0.0 or any(c.loss > 0.0 for c in self._settings.values())
+        """Whether any link of ours has an emulated loss (else no draw is ever made)."""
         self._seed = seed
         self._rng: dict[int, random.Random] = {}
         self.stats: dict[int, LinkStats] = {
             j: LinkStats() for j in sorted(schedule.in_neighbours[me])
         }
+        self._table = ScheduleTable(schedule, me)
         self._pending: list[tuple[float, int, NeighbourSample]] = []
-        self._ready: list[NeighbourSample] = []
+        self._ready: list[tuple[int, float, float, float, float]] = []
+        """Undelayed samples as (sender, γ, γ̇, sent, delivered) tuples: a
+        :class:`NeighbourSample` is built only for those the schedule lets through."""
         self._order = 0
 
     def settings_for(self, j: int) -> LinkSettings:
@@ -164,35 +232,56 @@ class LinkEmulator:
         delay = cfg.delay_s
         if cfg.jitter_s > 0.0:
             delay += max(0.0, self._rng_for(sender).gauss(0.0, cfg.jitter_s))
+        if delay == 0.0:
+            self._ready.append(
+                (sender, gamma, gamma_dot, sent_mission_s, arrived_mission_s + delay)
+            )
+            return
         sample = NeighbourSample(
             sender, gamma, gamma_dot, sent_mission_s, arrived_mission_s + delay
         )
-        if delay == 0.0:
-            self._ready.append(sample)
-            return
         self._order += 1
         heapq.heappush(self._pending, (sample.delivered_mission_s, self._order, sample))
 
     def deliver(self, now_mission_s: float) -> list[NeighbourSample]:
-        """Samples due by ``now_mission_s`` that pass the schedule and the loss, in order."""
-        due = self._ready
+        """Samples due by ``now_mission_s`` that pass the schedule and the loss, in order
+        (the undelayed ones first, then the delayed ones by delivery time)."""
+        ready, pending = self._ready, self._pending
+        out: list[NeighbourSample] = []
+        if not ready and not (pending and pending[0][0] <= now_mission_s):
+            return out
         self._ready = []
-        while self._pending and self._pending[0][0] <= now_mission_s:
-            due.append(heapq.heappop(self._pending)[2])
-        out = []
-        is_active = self.schedule.is_active
-        for s in due:
-            stats = self.stats[s.sender]
-            t = s.delivered_mission_s
-            if t < 0.0 or not is_active(self.me, s.sender, t):
-                stats.dropped_by_schedule += 1
+        table = self._table
+        if table.schedule is not self.schedule:
+            table = self._table = ScheduleTable(self.schedule, self.me)
+        slot, active = table.slot, table.active
+        stats_of = self.stats
+        lossy = self._lossy
+        for sender, g, gd, sent, t in ready:
+            if t < 0.0 or sender not in active[slot(t)]:
+                stats_of[sender].dropped_by_schedule += 1
                 continue
-            loss = self._settings.get(s.sender, self._default).loss
-            if loss > 0.0 and self._rng_for(s.sender).random() < loss:
-                stats.dropped_by_loss += 1
+            if lossy and self._lost(sender):
+                continue
+            out.append(NeighbourSample(sender, g, gd, sent, t))
+        while pending and pending[0][0] <= now_mission_s:
+            s = heapq.heappop(pending)[2]
+            t = s.delivered_mission_s
+            if t < 0.0 or s.sender not in active[slot(t)]:
+                stats_of[s.sender].dropped_by_schedule += 1
+                continue
+            if lossy and self._lost(s.sender):
                 continue
             out.append(s)
         return out
+
+    def _lost(self, sender: int) -> bool:
+        """Draw the emulated loss of one sample of ``sender`` (counted when lost)."""
+        loss = self._settings.get(sender, self._default).loss
+        if loss > 0.0 and self._rng_for(sender).random() < loss:
+            self.stats[sender].dropped_by_loss += 1
+            return True
+        return False
 
 
 @dataclass
@@ -261,8 +350,69 @@ class Coordinator:
             ids.append(j)
         return out, ids
 
+    _table: ScheduleTable | None = field(default=None, init=False, repr=False)
+    _switch: tuple[float, float] = field(default=(math.inf, -math.inf), init=False, repr=False)
+    """(t, s) of the latest schedule switch looked up: ``next_switch_after_s(τ) == s`` for
+    every t ≤ τ < s − 1 µs (no switch lies between, so the same slot and period are found)."""
+
     def advance(self, t_s: float, alpha: float, stats: dict[int, LinkStats] | None = None) -> None:
-        """Integrate from :attr:`t_s` to ``t_s`` (mission time), steps cut at switches."""
+        """Integrate from :attr:`t_s` to ``t_s`` (mission time), steps cut at switches.
+
+        The steps, neighbour sets and counters of :meth:`_advance_reference` (the same floats;
+        ``tests/agent/test_tick_equivalence.py``), with the schedule looked up through a
+        :class:`ScheduleTable` and the neighbour terms gathered in the loop.
+        """
+        t = self.t_s
+        if t_s <= t:
+            self.last_used = ()
+            return
+        table = self._table
+        if table is None or table.schedule is not self.schedule or table.me != self.me:
+            table = self._table = ScheduleTable(self.schedule, self.me)
+            self._switch = (math.inf, -math.inf)
+        switch_after, slot, rows = table.switch_after, table.slot, table.rows
+        sw_from, sw = self._switch
+        latest, used_at = self.latest, self.used_at
+        stale_s, extrapolate, max_step = self.stale_timeout_s, self.extrapolate, self.max_step_s
+        used: list[int] = []
+        end = t_s - 1e-12
+        while t < end:
+            if not sw_from <= t < sw - 1e-6:
+                sw_from, sw = t, switch_after(t)
+            t1 = min(t_s, t + max_step, sw)
+            if t1 <= t + 1e-12:  # float rounding at a switch: step past it
+                t1 = min(t_s, t + max_step)
+            t_mid = 0.5 * (t + t1)
+            nbrs = []
+            ids = []
+            for j in rows[slot(t_mid)]:
+                s = latest.get(j)
+                if s is None:  # not heard yet
+                    continue
+                age = t_mid - s.sent_mission_s
+                if age > stale_s:
+                    if stats is not None:
+                        stats[j].stale += 1
+                    continue
+                if stats is not None:
+                    sj = stats[j]
+                    sj.used += 1
+                    sj.age_at_use_s.append(age)
+                used_at[j] = t_mid
+                nbrs.append((s.gamma, s.gamma_dot if extrapolate else 0.0, s.sent_mission_s))
+                ids.append(j)
+            self._rk4(t, t1, alpha, nbrs)
+            if ids:
+                used = ids if not used else sorted(set(used).union(ids))
+            t = t1
+        self._switch = (sw_from, sw)
+        self.t_s = t_s
+        self.last_used = tuple(used)
+
+    def _advance_reference(
+        self, t_s: float, alpha: float, stats: dict[int, LinkStats] | None = None
+    ) -> None:
+        """The loop that :meth:`advance` reproduces (kept for the equivalence test)."""
         t = self.t_s
         if t_s <= t:
             self.last_used = ()
@@ -296,43 +446,45 @@ class Coordinator:
         h = t1 - t0
         h2 = h / 2
         tm = t0 + h2
-        neg_b, a_gain = -self.gains.b, self.gains.a
-        r0, rm, r1 = self._pace_rates(t0, tm, t1)
-        x0 = [gj + rj * (t0 - tj) for gj, rj, tj in nbrs]
-        xm = [gj + rj * (tm - tj) for gj, rj, tj in nbrs]
-        x1 = [gj + rj * (t1 - tj) for gj, rj, tj in nbrs]
+        gains = self.gains
+        neg_b, a_gain = -gains.b, gains.a
+        flat = self._flat_pace
+        if flat is not None and flat[0] is self.pace and flat[1] <= t0 and t1 < flat[2]:
+            r0 = rm = r1 = flat[3]
+        else:
+            r0, rm, r1 = self._pace_rates(t0, tm, t1)
+        # Coupling Σ_j (γ − γ_j(t)) summed from 0.0 in neighbour order, as the reference does;
+        # written out for no neighbour and for one (every step of the paper's schedule).
+        k = len(nbrs)
+        if k == 1:
+            ((gj, rj, tj),) = nbrs
+            y0, ym, y1 = gj + rj * (t0 - tj), gj + rj * (tm - tj), gj + rj * (t1 - tj)
+        elif k > 1:
+            x0 = [gj + rj * (t0 - tj) for gj, rj, tj in nbrs]
+            xm = [gj + rj * (tm - tj) for gj, rj, tj in nbrs]
+            x1 = [gj + rj * (t1 - tj) for gj, rj, tj in nbrs]
         g, gd = self.gamma, self.gamma_dot
         # a1 = acc(t0, g, gd)
-        c = 0.0
-        for x in x0:
-            c += g - x
+        c = 0.0 if k == 0 else 0.0 + (g - y0) if k == 1 else _coupling(g, x0)
         a1 = neg_b * (gd - r0) - a_gain * c + alpha
         # a2 = acc(tm, g + h/2·gd, gd + h/2·a1)
         g2, gd2 = g + h2 * gd, gd + h2 * a1
-        c = 0.0
-        for x in xm:
-            c += g2 - x
+        c = 0.0 if k == 0 else 0.0 + (g2 - ym) if k == 1 else _coupling(g2, xm)
         a2 = neg_b * (gd2 - rm) - a_gain * c + alpha
         # a3 = acc(tm, g + h/2·(gd + h/2·a1), gd + h/2·a2)
         g3, gd3 = g + h2 * (gd + h2 * a1), gd + h2 * a2
-        c = 0.0
-        for x in xm:
-            c += g3 - x
+        c = 0.0 if k == 0 else 0.0 + (g3 - ym) if k == 1 else _coupling(g3, xm)
         a3 = neg_b * (gd3 - rm) - a_gain * c + alpha
         # a4 = acc(t1, g + h·(gd + h/2·a2), gd + h·a3)
         g4, gd4 = g + h * (gd + h2 * a2), gd + h * a3
-        c = 0.0
-        for x in x1:
-            c += g4 - x
+        c = 0.0 if k == 0 else 0.0 + (g4 - y1) if k == 1 else _coupling(g4, x1)
         a4 = neg_b * (gd4 - r1) - a_gain * c + alpha
         # RK4 on (γ, γ̇): k_x = velocities, k_v = accelerations.
         kx1, kx2, kx3, kx4 = gd, gd + h2 * a1, gd + h2 * a2, gd + h * a3
         g = self.gamma = g + h / 6 * (kx1 + 2 * kx2 + 2 * kx3 + kx4)
         gd = self.gamma_dot = gd + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
         # γ̈ at the end of the step: acc(t1, γ, γ̇)
-        c = 0.0
-        for x in x1:
-            c += g - x
+        c = 0.0 if k == 0 else 0.0 + (g - y1) if k == 1 else _coupling(g, x1)
         self.gamma_ddot = neg_b * (gd - r1) - a_gain * c + alpha
 
     def _pace_rates(self, t0: float, tm: float, t1: float) -> tuple[float, float, float]:
@@ -378,3 +530,11 @@ class Coordinator:
     def neighbours_used_since(self, t_s: float) -> tuple[int, ...]:
         """Neighbours whose γ entered the law at or after mission time ``t_s``."""
         return tuple(sorted(j for j, t in self.used_at.items() if t >= t_s))
+
+
+def _coupling(g: float, xs: list[float]) -> float:
+    """Σ_j (g − x_j), summed from 0.0 in order (the reference's loop)."""
+    c = 0.0
+    for x in xs:
+        c += g - x
+    return c

@@ -11,7 +11,9 @@ as unacknowledged ones do on a MAVLink link.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Callable
 
 from sim_vehicles.px4 import FlightMode, MavResult
 from sim_vehicles.vehicle import SimVehicle
@@ -34,6 +36,28 @@ _MODE_NAMES = {
     FlightMode.AUTO_RTL: "AUTO.RTL",
     FlightMode.AUTO_LAND: "AUTO.LAND",
 }
+
+
+def _state_maker() -> Callable[..., VehicleState]:
+    """A constructor of :class:`VehicleState` from its fields in order, through the slots'
+    own setters: the object ``VehicleState(*fields)`` makes (it has no ``__post_init__``), in
+    half the time of the frozen dataclass's ``__init__`` (~1 µs of every agent tick)."""
+    names = [f.name for f in dataclasses.fields(VehicleState)]
+    setters = tuple(getattr(VehicleState, n).__set__ for n in names)
+    assert len(setters) == 13 and not hasattr(VehicleState, "__post_init__")
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12 = setters
+    new = object.__new__
+
+    def make(a, b, c, d, e, f, g, h, i, j, k, m, n):  # type: ignore[no-untyped-def]
+        o = new(VehicleState)
+        s0(o, a), s1(o, b), s2(o, c), s3(o, d), s4(o, e), s5(o, f), s6(o, g)
+        s7(o, h), s8(o, i), s9(o, j), s10(o, k), s11(o, m), s12(o, n)
+        return o
+
+    return make
+
+
+_make_state = _state_maker()
 
 
 class DirectLink(VehicleLink):
@@ -83,20 +107,20 @@ class DirectLink(VehicleLink):
                 mode == FlightMode.OFFBOARD,
             )
         custom_mode, name, in_offboard = self._mode_fields
-        return VehicleState(
-            received_s=now_s,
-            position_time_s=now_s,
-            position_ned_m=(x[0], x[1], x[2]),
-            velocity_ned_m_s=(x[3], x[4], x[5]),
-            q_wxyz=(x[6], x[7], x[8], x[9]),
-            armed=ap.armed,
-            custom_mode=custom_mode,
-            mode=name,
-            in_offboard=in_offboard,
-            landed_state=int(ap.landed_state),
-            battery_pct=100.0 * v.battery.remaining,
-            ekf_origin=v.ekf_origin,
-            home=v.home,
+        return _make_state(  # VehicleState's fields, in order
+            now_s,  # received_s
+            now_s,  # position_time_s
+            x[0:3],  # position_ned_m
+            x[3:6],  # velocity_ned_m_s
+            x[6:10],  # q_wxyz
+            ap.armed,
+            custom_mode,
+            name,  # mode
+            in_offboard,
+            int(ap.landed_state),
+            100.0 * v.battery.remaining,  # battery_pct
+            v.ekf_origin,
+            v.home,
         )
 
     def _state_from_view(self, now_s: float) -> VehicleState:

@@ -35,6 +35,7 @@ __all__ = [
     "PathFollowingGains",
     "Reference",
     "position_setpoint",
+    "position_setpoint_from_trajectory",
     "rates_setpoint",
     "reference_from_trajectory",
 ]
@@ -122,6 +123,34 @@ def position_setpoint(ref: Reference) -> PositionTarget:
         velocity_ned_m_s=ref.velocity_ned_m_s,
         accel_ned_m_s2=ref.accel_ned_m_s2,
         yaw_rad=ref.yaw_rad,
+    )
+
+
+def position_setpoint_from_trajectory(
+    p_d_ned_m: Vec3,
+    pd_dot_ned: Vec3,
+    pd_ddot_ned: Vec3,
+    gamma_dot: float,
+    gamma_ddot: float,
+    yaw_rad: float,
+    max_accel_m_s2: float = math.inf,
+) -> PositionTarget:
+    """``position_setpoint(reference_from_trajectory(...))`` without the intermediate
+    :class:`Reference`: the agent's call at 50 Hz (the same floats, by the same operations;
+    ``tests/agent/test_pathfollow.py``)."""
+    v = (pd_dot_ned[0] * gamma_dot, pd_dot_ned[1] * gamma_dot, pd_dot_ned[2] * gamma_dot)
+    g2 = gamma_dot * gamma_dot
+    a = (
+        pd_ddot_ned[0] * g2 + pd_dot_ned[0] * gamma_ddot,
+        pd_ddot_ned[1] * g2 + pd_dot_ned[1] * gamma_ddot,
+        pd_ddot_ned[2] * g2 + pd_dot_ned[2] * gamma_ddot,
+    )
+    norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    if norm > max_accel_m_s2:
+        k = max_accel_m_s2 / norm
+        a = (a[0] * k, a[1] * k, a[2] * k)
+    return PositionTarget(
+        position_ned_m=p_d_ned_m, velocity_ned_m_s=v, accel_ned_m_s2=a, yaw_rad=yaw_rad
     )
 
 

@@ -13,6 +13,12 @@ Each fast path of ``Agent.tick`` is checked against its reference on generated i
   the same text;
 * the direct link's state read from the vehicle's attributes against the one built from its
   telemetry view;
+* the per-vehicle schedule table (``ScheduleTable``) against the schedule's own lookups, the
+  integration loop (``Coordinator.advance``) against ``_advance_reference``, the link
+  emulator's undelayed samples kept as tuples against the emulator that built a
+  ``NeighbourSample`` per sample, and the position setpoint built straight from the trajectory
+  sample (``position_setpoint_from_trajectory``) against ``position_setpoint`` of a
+  ``Reference``: the same floats, counters and objects;
 
 and, end to end, a lockstep flight with every fast path against the same flight with every
 reference path swapped back in: the flight logs agree to 1e-9 in every numeric column and
@@ -32,9 +38,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs.agent import flightlog
+from tcpf_gcs.agent import flightlog, pathfollow
 from tcpf_gcs.agent.agent import Agent, Phase
-from tcpf_gcs.agent.coordinator import Coordinator, NeighbourSample
+from tcpf_gcs.agent.coordinator import (
+    Coordinator,
+    LinkEmulator,
+    LinkSettings,
+    NeighbourSample,
+    ScheduleTable,
+)
 from tcpf_gcs.agent.direct_link import DirectLink
 from tcpf_gcs.agent.flightlog import FlightLog
 from tcpf_gcs.agent.link import VehicleState
@@ -183,6 +195,213 @@ def test_last_used_is_neighbours_used_since_the_advance_started(schedule, sample
         t += dt
         c.advance(t, 0.0)
         assert c.last_used == c.neighbours_used_since(t_before)
+
+
+def _near_switches(schedule: Schedule, times: list[float]) -> list[float]:
+    """``times`` and, for each, the switches around it ± a few ulps and ± 1e-9 s (the
+    tolerance of ``next_switch_after_s``): where a table could disagree with the schedule."""
+    out = list(times)
+    for t in times:
+        if t < 0:
+            continue
+        sw = schedule.next_switch_after_s(t)
+        if math.isfinite(sw):
+            for d in (0.0, 5e-16, -5e-16, 1e-9, -1e-9, 1.1e-9, -1.1e-9, 1e-6, -1e-6):
+                out.append(max(0.0, sw + d))
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    schedule=schedules(),
+    times=st.lists(st.floats(-1.0, 5.0), min_size=1, max_size=8),
+    exact=st.lists(st.fractions(0, 5, max_denominator=1000), max_size=3),
+)
+def test_schedule_table_is_the_schedule(schedule, times, exact) -> None:
+    for me in schedule.vehicle_ids:
+        table = ScheduleTable(schedule, me)
+        for t in [*_near_switches(schedule, times), *exact]:
+            assert table.switch_after(float(t)) == schedule.next_switch_after_s(float(t))
+            if t < 0:
+                with pytest.raises(ValueError):
+                    table.slot(t)
+                continue
+            k = schedule.slot_index_at(t)
+            assert table.slot(t) == (-1 if k is None else k)
+            assert table.rows[table.slot(t)] == schedule.neighbours_at(me, t)
+            for j in schedule.vehicle_ids:
+                assert (j in table.active[table.slot(t)]) == schedule.is_active(me, j, t)
+
+
+def _coordinator_state(c: Coordinator, stats) -> tuple:
+    return (
+        c.gamma,
+        c.gamma_dot,
+        c.gamma_ddot,
+        c.t_s,
+        c.last_used,
+        dict(c.used_at),
+        {j: (s.stale, s.used, list(s.age_at_use_s)) for j, s in stats.items()},
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    schedule=schedules(),
+    samples=st.lists(
+        st.tuples(st.sampled_from([1, 2, 3, 4]), st.floats(0.0, 3.0), small),
+        min_size=1,
+        max_size=12,
+    ),
+    ends=st.lists(
+        st.one_of(st.floats(0.0, 0.05), st.sampled_from([0.0, 1e-13, 1e-9, 0.01])),
+        min_size=1,
+        max_size=12,
+    ),
+    on_switch=st.booleans(),
+    extrapolate=st.booleans(),
+)
+def test_advance_is_the_reference_loop(schedule, samples, ends, on_switch, extrapolate) -> None:
+    def make() -> tuple[Coordinator, LinkEmulator]:
+        em = LinkEmulator(2, schedule)
+        c = Coordinator(
+            2,
+            schedule,
+            Gains(3.75, 4.82, 12.0),
+            PaceProfile.from_changes([(0.0, 1.0, 0.0), (0.2, 0.9, 0.0)]),
+            0.0,
+            1.0,
+            stale_timeout_s=0.2,
+            extrapolate=extrapolate,
+            max_step_s=0.01,
+        )
+        return c, em
+
+    (fast, em_f), (ref, em_r) = make(), make()
+    t = 0.0
+    for k, dt in enumerate(ends):
+        sender, sent, rate = samples[k % len(samples)]
+        if sender != 2:
+            s = NeighbourSample(sender, sent, rate, min(sent, t), t)
+            fast.receive([s])
+            ref.receive([s])
+        t += dt
+        if on_switch and t > 0:  # end exactly at (or a rounding away from) a switch
+            t = schedule.next_switch_after_s(t)
+            if not math.isfinite(t):
+                break
+        fast.advance(t, 0.1 * k, em_f.stats)
+        ref._advance_reference(t, 0.1 * k, em_r.stats)
+        assert _coordinator_state(fast, em_f.stats) == _coordinator_state(ref, em_r.stats)
+
+
+class _ReferenceEmulator(LinkEmulator):
+    """The emulator as it was: a NeighbourSample per offered sample, undelayed ones kept as
+    samples, every delivery decided through ``Schedule.is_active``."""
+
+    def offer(self, sender, gamma, gamma_dot, sent_mission_s, arrived_mission_s) -> None:
+        stats = self.stats.get(sender)
+        if stats is None:
+            return
+        stats.received += 1
+        stats.latency_s.append(arrived_mission_s - sent_mission_s)
+        cfg = self.settings_for(sender)
+        delay = cfg.delay_s
+        if cfg.jitter_s > 0.0:
+            delay += max(0.0, self._rng_for(sender).gauss(0.0, cfg.jitter_s))
+        sample = NeighbourSample(
+            sender, gamma, gamma_dot, sent_mission_s, arrived_mission_s + delay
+        )
+        if delay == 0.0:
+            self._ready.append(sample)
+            return
+        self._order += 1
+        import heapq
+
+        heapq.heappush(self._pending, (sample.delivered_mission_s, self._order, sample))
+
+    def deliver(self, now_mission_s: float) -> list[NeighbourSample]:
+        import heapq
+
+        due = self._ready
+        self._ready = []
+        while self._pending and self._pending[0][0] <= now_mission_s:
+            due.append(heapq.heappop(self._pending)[2])
+        out = []
+        for s in due:
+            stats = self.stats[s.sender]
+            t = s.delivered_mission_s
+            if t < 0.0 or not self.schedule.is_active(self.me, s.sender, t):
+                stats.dropped_by_schedule += 1
+                continue
+            loss = self.settings_for(s.sender).loss
+            if loss > 0.0 and self._rng_for(s.sender).random() < loss:
+                stats.dropped_by_loss += 1
+                continue
+            out.append(s)
+        return out
+
+
+link_settings = st.builds(
+    LinkSettings,
+    st.sampled_from([0.0, 0.0, 0.3]),
+    st.sampled_from([0.0, 0.0, 0.004, 0.03]),
+    st.sampled_from([0.0, 0.0, 0.002]),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    default=link_settings,
+    per_link=st.dictionaries(st.sampled_from([1, 3, 4]), link_settings, max_size=2),
+    arrivals=st.lists(
+        st.tuples(st.sampled_from([1, 2, 3, 4]), st.floats(0.0, 0.02)), min_size=1, max_size=40
+    ),
+    deliver_every=st.integers(1, 4),
+)
+def test_emulator_decides_as_the_reference(default, per_link, arrivals, deliver_every) -> None:
+    schedule = PAPER.schedule
+    kw = {"default": default, "settings": per_link, "seed": 7}
+    fast, ref = LinkEmulator(3, schedule, **kw), _ReferenceEmulator(3, schedule, **kw)
+    t = 0.0
+    for k, (sender, dt) in enumerate(arrivals):
+        t += dt
+        for em in (fast, ref):
+            em.offer(sender, 0.5 * k, 1.0, max(0.0, t - 0.004), t)
+        if k % deliver_every == 0:
+            assert fast.deliver(t) == ref.deliver(t)
+    assert fast.deliver(t + 1.0) == ref.deliver(t + 1.0)
+    for j in fast.stats:
+        a, b = fast.stats[j], ref.stats[j]
+        assert (a.received, a.dropped_by_schedule, a.dropped_by_loss) == (
+            b.received,
+            b.dropped_by_schedule,
+            b.dropped_by_loss,
+        )
+        assert list(a.latency_s) == list(b.latency_s)
+
+
+# ------------------------------------------------------------------------------ setpoints
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p=st.tuples(finite, finite, finite),
+    v=st.tuples(small, small, small),
+    a=st.tuples(small, small, small),
+    gd=small,
+    gdd=small,
+    yaw=small,
+    limit=st.sampled_from([math.inf, 8.0, 0.5]),
+)
+def test_position_setpoint_from_trajectory_is_position_setpoint(
+    p, v, a, gd, gdd, yaw, limit
+) -> None:
+    fast = pathfollow.position_setpoint_from_trajectory(p, v, a, gd, gdd, yaw, limit)
+    ref = pathfollow.position_setpoint(
+        pathfollow.reference_from_trajectory(p, v, a, gd, gdd, yaw, max_accel_m_s2=limit)
+    )
+    assert fast == ref
 
 
 # ------------------------------------------------------------------------------ ᾱ
@@ -337,6 +556,16 @@ def _reference_paths(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(Schedule, "neighbours_at", neighbours_at)
     monkeypatch.setattr(Schedule, "is_active", is_active)
     monkeypatch.setattr(DirectLink, "_read_state", DirectLink._state_from_view)
+    monkeypatch.setattr(Coordinator, "advance", Coordinator._advance_reference)
+    monkeypatch.setattr("tcpf_gcs.agent.agent.LinkEmulator", _ReferenceEmulator)
+
+    def fused_as_reference(p, v, a, gd, gdd, yaw, limit):
+        ref = pathfollow.reference_from_trajectory(p, v, a, gd, gdd, yaw, max_accel_m_s2=limit)
+        return pathfollow.position_setpoint(ref)
+
+    monkeypatch.setattr(
+        "tcpf_gcs.agent.agent.position_setpoint_from_trajectory", fused_as_reference
+    )
     assert Trajectory.state_floats is not None  # (used only through Agent._desired)
 
 
