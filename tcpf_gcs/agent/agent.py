@@ -552,7 +552,9 @@ class Agent:
             e = (p[0] - pd[0], p[1] - pd[1], p[2] - pd[2])
             self._e_pf = e
             self._alpha = alpha_bar_vec3(pd_dot, e, self._epsilon_m_s)
-        c.receive(self.emulator.deliver(mission_t))
+        delivered = self.emulator.deliver(mission_t)
+        if delivered:
+            c.receive(delivered)
         g_before, t_before = c.gamma, c.t_s
         c.advance(mission_t, self._alpha, self.emulator.stats)
         self._used_now = c.last_used  # = c.neighbours_used_since(t_before)

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from tcpf_gcs.coordination import Gains, PaceProfile, coordination_accel
 from tcpf_gcs.topology import Schedule
 
+_NOBODY: frozenset[int] = frozenset()
+
 LATENCY_WINDOW = 20_000
 """Latency samples kept per link (the most recent)."""
 
@@ -257,8 +259,12 @@ class LinkEmulator:
         slot, active = table.slot, table.active
         stats_of = self.stats
         lossy = self._lossy
+        t_slot, on = math.nan, active[-1]  # samples of one delivery mostly share an arrival
         for sender, g, gd, sent, t in ready:
-            if t < 0.0 or sender not in active[slot(t)]:
+            if t != t_slot:
+                t_slot = t
+                on = _NOBODY if t < 0.0 else active[slot(t)]
+            if sender not in on:
                 stats_of[sender].dropped_by_schedule += 1
                 continue
             if lossy and self._lost(sender):
