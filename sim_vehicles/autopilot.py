@@ -207,6 +207,8 @@ _ARMING_PREVENTED = (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL)
 _GYRO_D_TAU_S = 1.0 / (2.0 * math.pi * 30.0)  # angular-acceleration filter (30 Hz)
 _MAX_EVENTS = 100
 _FAILSAFE_HOLD_ACTIONS = (0, 1, 2, 5)
+_SQRT1_2 = math.sqrt(0.5)
+_NO_SAT = (False, False, False)
 
 
 # Members as module constants: an enum attribute lookup costs ~100 ns in the hot loop.
@@ -664,7 +666,27 @@ class Autopilot:
                 self._sat_neg,
             )
         self.torque_sp = torque
-        f0, f1, f2, f3, self._sat_pos, self._sat_neg = mix_quad_x_flat(collective, torque)
+        # The mixer's unsaturated case inline (mix_quad_x_flat otherwise).
+        tr, tp, ty = torque
+        a = _SQRT1_2 * (tp - tr)
+        b = _SQRT1_2 * (tr + tp)
+        f0 = collective + a + ty
+        f1 = collective - a + ty
+        f2 = collective + b - ty
+        f3 = collective - b - ty
+        if (
+            0.0 <= f0 <= 1.0
+            and 0.0 <= f1 <= 1.0
+            and 0.0 <= f2 <= 1.0
+            and 0.0 <= f3 <= 1.0
+            and 0.0 <= f0 - ty <= 1.0
+            and 0.0 <= f1 - ty <= 1.0
+            and 0.0 <= f2 + ty <= 1.0
+            and 0.0 <= f3 + ty <= 1.0
+        ):
+            self._sat_pos = self._sat_neg = _NO_SAT
+        else:
+            f0, f1, f2, f3, self._sat_pos, self._sat_neg = mix_quad_x_flat(collective, torque)
         w_max, w_idle = self._w_max, self._w_idle
         sq = math.sqrt
         c0, c1, c2, c3 = w_max * sq(f0), w_max * sq(f1), w_max * sq(f2), w_max * sq(f3)

@@ -444,6 +444,25 @@ def _payload(msg: Any, mav: Any) -> tuple[_WireSpec, bytes] | None:
     return spec, spec.packer.pack(*values).rstrip(b"\x00") or b"\x00"
 
 
+_HEADER = struct.Struct("<BBBB")  # length, incompat flags, compat flags, sequence
+_MISSING = object()
+
+
+def _frame_payload_signed(link: _Link, spec: _WireSpec, payload: bytes, seq: int) -> bytes:
+    """A signed MAVLink 2 frame of ``payload`` with sequence number ``seq``."""
+    signing = link.mav.signing
+    body = (
+        bytes((253, len(payload), mavlink.MAVLINK_IFLAG_SIGNED, 0, seq))
+        + spec.header_tail
+        + payload
+    )
+    buf = body + _CRC.pack(_x25(body[1:] + spec.crc_extra))
+    buf += _SIG_PREFIX.pack(signing.link_id, signing.timestamp)[:7]
+    buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
+    signing.timestamp += 1
+    return buf
+
+
 def _frame_payload(link: _Link, spec: _WireSpec, payload: bytes) -> bytes:
     """Header, CRC and (if signing) signature around a payload, for ``link``."""
     mav = link.mav
@@ -532,6 +551,7 @@ class MavlinkEndpoint:
         self._next_expiry = 0.0
         self._schedule: list[tuple[float, int, str]] = []
         self._schedule_dirty = True
+        self._specs: dict[type, _WireSpec | None] = {}
         now = unix_clock()
         phase = (vehicle.instance * 0.6180339887) % 1.0
         socks: list[socket.socket] = []
@@ -873,6 +893,7 @@ class MavlinkEndpoint:
         view: TelemetryView | None = None
         built: dict[str, tuple[_WireSpec, bytes] | Any] = {}
         links = self.links
+        builders = self._builders
         pop, push = heapq.heappop, heapq.heappush
         while heap and heap[0][0] <= horizon:
             due, li, name = pop(heap)
@@ -885,11 +906,20 @@ class MavlinkEndpoint:
             if packed is None:
                 if view is None:
                     view = self.vehicle.telemetry_view()
-                msg = self._builders[name](view)
+                msg = builders[name](view)
                 # One payload for both links; only the header, CRC and signature differ.
-                packed = built[name] = _payload(msg, link.mav) or msg
+                packed = built[name] = self._pack(msg, link.mav)
             if type(packed) is tuple:
-                buf = _frame_payload(link, *packed)
+                spec, payload = packed
+                mav = link.mav
+                signing = mav.signing
+                seq = mav.seq
+                mav.seq = (seq + 1) % 256
+                if signing.sign_outgoing:
+                    buf = _frame_payload_signed(link, spec, payload, seq)
+                else:
+                    body = _HEADER.pack(len(payload), 0, 0, seq) + spec.header_tail + payload
+                    buf = b"\xfd" + body + _CRC.pack(_x25(body + spec.crc_extra))
                 if link.out_len + len(buf) > _DATAGRAM_BYTES:
                     self._flush(link)
                 link.out.append(buf)
@@ -897,6 +927,23 @@ class MavlinkEndpoint:
                 link.out_frames += 1
             else:
                 self._send(link, packed)
+
+    def _pack(self, msg: Any, mav: Any) -> tuple[_WireSpec, bytes] | Any:
+        """(wire spec, payload) of a stream message, or the message if pymavlink must pack it.
+
+        :func:`_payload` with the wire spec of each message class looked up once.
+        """
+        if type(msg) is _Out:
+            spec = self._specs.get(msg.cls, _MISSING)
+            if spec is _MISSING:
+                spec = self._specs[msg.cls] = _wire_spec(msg.cls, mav)
+            if spec is not None and not spec.has_arrays:
+                args = msg.args
+                if len(args) < len(spec.defaults):
+                    args = args + spec.defaults[len(args) :]
+                values = args if spec.reorder is None else spec.reorder(args)
+                return spec, spec.packer.pack(*values).rstrip(b"\x00") or b"\x00"
+        return _payload(msg, mav) or msg
 
     def _send_events(self) -> None:
         events = self.vehicle.drain_events()

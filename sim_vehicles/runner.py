@@ -3,10 +3,18 @@
 :class:`VehicleHost` steps every vehicle at the physics rate against an injectable
 monotonic clock (``speedup`` × real time), waits for the next step on the endpoints'
 sockets (so commands and setpoints are handled as soon as they arrive), and after each step
-lets every endpoint send what is due. Step ``k`` is scheduled at ``t0 + k · dt / speedup``;
-it *misses its deadline* when it starts more than one period late. Far behind (a suspended
-process), the schedule is re-anchored instead of racing to catch up; the skipped time is
-reported.
+lets every endpoint send what is due. Tick ``j`` (``steps_per_tick`` physics steps) is
+scheduled at ``t0 + j · period``; it *misses its deadline* when it starts more than one period
+late. A late loop catches up by running the due ticks back to back (no waiting until it is
+on schedule again); far behind (a suspended process), the schedule is re-anchored instead of
+racing to catch up; the skipped time is reported.
+
+:class:`LoopStats` tells the two causes of a missed deadline apart: a *late wake-up* (the loop
+was idle, waiting for the tick, and the operating system resumed it late — another process
+had the core) or a *backlog* (earlier ticks ran long: the process's own work). It also counts
+*overruns* (a tick whose own wall time exceeds the period), ticks *preempted* in the middle
+(wall time exceeding CPU time by half a period), the longest catch-up, involuntary context
+switches and garbage-collection pauses.
 
 The rigid bodies are integrated one by one with :func:`~sim_vehicles.dynamics.step_flat`,
 or, with ``batched=True``, together by :class:`~sim_vehicles.dynamics.BatchedDynamics`.
@@ -14,7 +22,9 @@ or, with ``batched=True``, together by :class:`~sim_vehicles.dynamics.BatchedDyn
 
 from __future__ import annotations
 
+import gc
 import math
+import resource
 import select
 import socket
 import time
@@ -79,6 +89,29 @@ class StepTimeHistogram:
         return self.max_s
 
 
+class _GcWatch:
+    """Counts garbage collections and their longest pause while registered."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.max_s = 0.0
+        self._t = 0.0
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t = time.perf_counter()
+        else:
+            self.count += 1
+            self.max_s = max(self.max_s, time.perf_counter() - self._t)
+
+    def start(self) -> None:
+        gc.callbacks.append(self._callback)
+
+    def stop(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+
 @dataclass(frozen=True)
 class LoopStats:
     """How well the host kept real time."""
@@ -115,6 +148,29 @@ class LoopStats:
     """99th percentile of the wall time of one tick (its steps and the output), s."""
     busy_fraction: float
     """Fraction of wall time spent stepping (the rest waits on sockets)."""
+    late_wakeups: int = 0
+    """Of :attr:`missed_deadlines`: ticks the loop was waiting for (idle, its previous tick
+    done in time) and resumed late — the OS did not run the process in time."""
+    backlog_ticks: int = 0
+    """Of :attr:`missed_deadlines`: ticks late because earlier ticks ran long (the
+    process's own work), so the loop was still catching up."""
+    overruns: int = 0
+    """Ticks whose own wall time exceeded the tick period."""
+    preempted_ticks: int = 0
+    """Ticks whose wall time exceeded their CPU time by more than half a period (the
+    process was descheduled in the middle of the tick)."""
+    start_lateness_p99_s: float = 0.0
+    """99th percentile of how late ticks started (0 when on time), s."""
+    start_lateness_max_s: float = 0.0
+    """Largest start lateness, s."""
+    catch_up_ticks_max: int = 0
+    """Longest run of consecutive late ticks: how many ticks catching up took."""
+    involuntary_switches: int = 0
+    """Involuntary context switches of the process during the run (``getrusage``)."""
+    gc_collections: int = 0
+    """Garbage collections during the run."""
+    gc_pause_max_s: float = 0.0
+    """Longest garbage collection, s."""
 
     def as_dict(self) -> dict[str, float | int]:
         """Field name → value."""
@@ -191,9 +247,19 @@ class VehicleHost:
         """Wall time of one physics step of all vehicles."""
         self.tick_histogram = StepTimeHistogram()
         """Wall time of one tick (its physics steps and the endpoints' output)."""
+        self.late_histogram = StepTimeHistogram()
+        """How late each tick started (0 s when on time)."""
         self.steps = 0
         self.missed_deadlines = 0
         self.resyncs = 0
+        self.late_wakeups = 0
+        self.backlog_ticks = 0
+        self.overruns = 0
+        self.preempted_ticks = 0
+        self.catch_up_ticks_max = 0
+        self.involuntary_switches = 0
+        self.gc_collections = 0
+        self.gc_pause_max_s = 0.0
         self._wall_s = 0.0
         self._sim_s = 0.0
 
@@ -237,55 +303,88 @@ class VehicleHost:
         deadline when it starts more than one tick period late.
         """
         clock = self._clock
+        cpu = time.thread_time
         n = self.steps_per_tick
         period = n * self.dt_s / self.speedup
+        half = 0.5 * period
         sim_start = self.vehicles[0].time_s
+        gc_watch = _GcWatch()
+        nivcsw0 = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw
         t0 = clock()
         j = 0
         busy = 0.0
         load_window_start = t0
         load_busy = 0.0
         ticks_limit = None if duration_s is None else math.ceil(round(duration_s / self.dt_s) / n)
-        hist_step, hist_tick = self.histogram, self.tick_histogram
-        while not should_stop():
-            if ticks_limit is not None and j >= ticks_limit:
-                break
-            now = clock()
-            scheduled = t0 + j * period
-            if now < scheduled:
-                self._poll(self._wait(self._socks, scheduled - now))
-                continue
-            late = now - scheduled
-            if late > self._max_lag:
-                self.resyncs += 1
-                t0 = now - j * period
-            elif late > period:
-                self.missed_deadlines += 1
-            start = clock()
-            eps = self.endpoints
-            for _ in range(n):
-                s0 = clock()
-                self.step_all()
-                hist_step.add(clock() - s0)
+        hist_step, hist_tick, hist_late = self.histogram, self.tick_histogram, self.late_histogram
+        waited = True  # the loop waited (was idle) since the previous tick ended
+        run_late = 0
+        step_all = self.step_all
+        eps = self.endpoints
+        gc_watch.start()
+        try:
+            while not should_stop():
+                if ticks_limit is not None and j >= ticks_limit:
+                    break
+                now = clock()
+                scheduled = t0 + j * period
+                if now < scheduled:
+                    self._poll(self._wait(self._socks, scheduled - now))
+                    waited = True
+                    continue
+                late = now - scheduled
+                if late > self._max_lag:
+                    self.resyncs += 1
+                    t0 = now - j * period
+                    late = 0.0
+                elif late > period:
+                    self.missed_deadlines += 1
+                    if waited:
+                        self.late_wakeups += 1
+                    else:
+                        self.backlog_ticks += 1
+                if late > period:
+                    run_late += 1
+                    if run_late > self.catch_up_ticks_max:
+                        self.catch_up_ticks_max = run_late
+                else:
+                    run_late = 0
+                hist_late.add(late)
+                waited = False
+                start = clock()
+                c0 = cpu()
+                for _ in range(n):
+                    s0 = clock()
+                    step_all()
+                    hist_step.add(clock() - s0)
+                    for ep in eps:
+                        ep.send_due(flush=False)
                 for ep in eps:
-                    ep.send_due(flush=False)
-            for ep in eps:
-                ep.flush()
-            end = clock()
-            d = end - start
-            hist_tick.add(d)
-            busy += d
-            load_busy += d
-            j += 1
-            self.steps += n
-            if end - load_window_start >= 1.0:
-                permille = int(1000.0 * load_busy / (end - load_window_start))
-                for ep in self.endpoints:
-                    ep.load_permille = permille
-                load_window_start, load_busy = end, 0.0
+                    ep.flush()
+                end = clock()
+                d = end - start
+                if d > period:
+                    self.overruns += 1
+                if d - (cpu() - c0) > half:
+                    self.preempted_ticks += 1
+                hist_tick.add(d)
+                busy += d
+                load_busy += d
+                j += 1
+                self.steps += n
+                if end - load_window_start >= 1.0:
+                    permille = int(1000.0 * load_busy / (end - load_window_start))
+                    for ep in eps:
+                        ep.load_permille = permille
+                    load_window_start, load_busy = end, 0.0
+        finally:
+            gc_watch.stop()
         wall = clock() - t0
         self._wall_s += max(wall, 0.0)
         self._sim_s += self.vehicles[0].time_s - sim_start
+        self.involuntary_switches += resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw - nivcsw0
+        self.gc_collections += gc_watch.count
+        self.gc_pause_max_s = max(self.gc_pause_max_s, gc_watch.max_s)
         return self.stats(busy_s=busy, wall_s=wall)
 
     def stats(self, *, busy_s: float | None = None, wall_s: float | None = None) -> LoopStats:
@@ -312,4 +411,14 @@ class VehicleHost:
             ),
             tick_time_p99_s=self.tick_histogram.quantile(0.99),
             busy_fraction=busy / wall if wall > 0 else 0.0,
+            late_wakeups=self.late_wakeups,
+            backlog_ticks=self.backlog_ticks,
+            overruns=self.overruns,
+            preempted_ticks=self.preempted_ticks,
+            start_lateness_p99_s=self.late_histogram.quantile(0.99),
+            start_lateness_max_s=self.late_histogram.max_s,
+            catch_up_ticks_max=self.catch_up_ticks_max,
+            involuntary_switches=self.involuntary_switches,
+            gc_collections=self.gc_collections,
+            gc_pause_max_s=self.gc_pause_max_s,
         )

@@ -318,6 +318,7 @@ class Streamer:
     def __init__(self, client: MavClient, send, rate_hz: float = 20.0) -> None:
         self._send = send
         self._stop = threading.Event()
+        self._sent = threading.Event()
         self._period = 1.0 / rate_hz
         self._thread = threading.Thread(target=self._run, daemon=True)
         self.client = client
@@ -325,10 +326,14 @@ class Streamer:
     def _run(self) -> None:
         while not self._stop.is_set():
             self._send(self.client.mav)
+            self._sent.set()
             self._stop.wait(self._period)
 
     def __enter__(self) -> Streamer:
+        """Start streaming; returns once the first setpoint is on the wire (a command sent
+        after that reaches the vehicle after it, on the same socket)."""
         self._thread.start()
+        assert self._sent.wait(5.0), "the streamer thread did not send"
         return self
 
     def __exit__(self, *exc: object) -> None:

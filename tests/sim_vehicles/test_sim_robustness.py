@@ -352,3 +352,40 @@ def test_fast_framing_is_byte_identical_to_pymavlink(signed: bool) -> None:
                 assert _frame(link, out) == want, name
     finally:
         ep.close()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_streamed_frames_are_byte_identical_to_pymavlink(signed: bool) -> None:
+    """The stream path frames inline: every queued frame re-packs identically in pymavlink."""
+    plan = random_plan(1)
+    v = SimVehicle(2)
+    v.reset_hovering((1.0, -2.0, -5.0))
+    signing = SigningConfig(KEY) if signed else None
+    ep = MavlinkEndpoint(v, plan.vehicle(1), unix_clock=time.time, signing=signing)
+    try:
+        seen: set[str] = set()
+        for _ in range(800):  # 2 s: every stream, including the 0.5 Hz ones
+            v.step()
+            for link in ep.links:
+                link.out.clear()
+                link.out_len = link.out_frames = 0
+            ep.send_due(flush=False)
+            for link in ep.links:
+                for frame in link.out:
+                    ref = mav2.MAVLink(None, 2, 1)
+                    if signed:
+                        s = ref.signing
+                        s.secret_key, s.sign_outgoing = KEY, True
+                        s.link_id = link.mav.signing.link_id
+                        s.timestamp = int.from_bytes(frame[-12:-6], "little")
+                    dec = mav2.MAVLink(None, 245, 190)
+                    dec.robust_parsing = False
+                    if signed:
+                        dec.signing.secret_key = KEY
+                    msg = dec.decode(bytearray(frame))
+                    ref.seq = frame[4]
+                    assert bytes(msg.pack(ref)) == frame, msg.get_type()
+                    seen.add(msg.get_type())
+        assert seen >= set(ep._builders) - {"AUTOPILOT_VERSION"}
+    finally:
+        ep.close()
