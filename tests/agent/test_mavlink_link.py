@@ -563,8 +563,14 @@ class TestIdleVehicle:
 
 
 def test_a_mission_flown_through_the_link(start_sim, port_plan, tmp_path) -> None:
-    """Every command with its ticket result, position and body-rate streaming, tlog, PX4 set."""
-    start_sim(*sim_args(port_plan, 0))
+    """Every command with its ticket result, position and body-rate streaming, tlog, PX4 set.
+
+    The vehicle climbs and lands at 3 m/s after a 0.5 s takeoff ramp instead of PX4's 1.5 and
+    0.7 m/s after 3 s (parameters within PX4's ranges): the link sees the same commands, modes
+    and streams, in less time.
+    """
+    fast = ("MPC_TKO_SPEED=3.0", "MPC_TKO_RAMP_T=0.5", "MPC_LAND_SPEED=3.0")
+    start_sim(*sim_args(port_plan, 0, *(a for p in fast for a in ("--param", p))))
     clock = SystemClock()
     tlog = tmp_path / "mavlink.tlog"
     link = MavlinkLink(
