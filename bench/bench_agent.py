@@ -28,9 +28,16 @@ the same script: the simulator alone, the same five vehicles stepped (hovering, 
 the same simulated time, so that the agents' share is a ratio of two measurements taken side
 by side on the same (shared) machine.
 
+Besides the medians, the lockstep part reports the agents' and the physics' time as the sum
+over rounds of each round's minimum over the repeats (``RoundTiming.per_round``): the runs are
+deterministic, so round k is the same work in every repeat, and the minimum filters out the
+rounds another job on the machine slowed down (a lower bound: what the work costs on a quiet
+machine).
+
 The machine is described in the output (cores, CPU model, Python) with the 1-minute load
 average sampled every 2 s during each part: on a shared 2-core machine, jitter and latency
-percentiles depend on what else runs.
+percentiles depend on what else runs. Each part first waits (bounded, ``--quiet-load``,
+``--quiet-timeout-s``) for the load average to fall below a threshold.
 """
 
 from __future__ import annotations
@@ -107,18 +114,43 @@ def machine() -> dict[str, object]:
     }
 
 
+def wait_for_quiet(max_load: float | None, timeout_s: float) -> dict[str, float]:
+    """Wait (bounded) until the 1-minute load average is below ``max_load``.
+
+    Returns
+    -------
+    dict
+        ``waited_s`` and the ``load`` when done waiting (above ``max_load`` on a timeout).
+    """
+    t0 = time.monotonic()
+    while max_load is not None and os.getloadavg()[0] >= max_load:
+        if time.monotonic() - t0 > timeout_s:
+            break
+        time.sleep(5.0)
+    return {"waited_s": time.monotonic() - t0, "load": os.getloadavg()[0]}
+
+
+def _per_round_minimum(runs: list[list[tuple[float, float, float]]]) -> tuple[float, ...]:
+    """Sum over rounds of each round's minimum over the repeats: (physics, agents, bus), s."""
+    n = len(runs[0])
+    assert all(len(r) == n for r in runs), "lockstep runs differ in their rounds"
+    return tuple(sum(min(r[k][c] for r in runs) for k in range(n)) for c in range(3))
+
+
 def lockstep_runs(repeats: int, out: Path) -> dict[str, object]:
     """The paper mission in the lockstep harness, ``repeats`` times without and with logs."""
     sc = load_scenario(SCENARIOS[5])
     result: dict[str, object] = {}
     for label, run_dir in (("no logs", None), ("with logs", out / "lockstep_run")):
         runs = []
+        rounds = []
         for _ in range(repeats):
             c0 = time.process_time()
-            r = run_lockstep(sc, run_dir)
+            r = run_lockstep(sc, run_dir, keep_rounds=True)
             cpu = time.process_time() - c0
             tm = r.timing
-            assert tm is not None
+            assert tm is not None and tm.per_round is not None
+            rounds.append(tm.per_round)
             runs.append(
                 {
                     "wall_s": r.wall_s,
@@ -130,10 +162,18 @@ def lockstep_runs(repeats: int, out: Path) -> dict[str, object]:
                     "bus_s": tm.bus_s,
                     "agent_ticks": tm.agent_ticks,
                     "tick_mean_us": tm.tick_mean_us,
+                    "arrival_mission_s": {str(k): v for k, v in r.arrival_mission_s.items()},
                 }
             )
+        phys_min, agents_min, bus_min = _per_round_minimum(rounds)
         result[label] = {
             "runs": runs,
+            "per_round_min": {
+                "physics_s": phys_min,
+                "agents_s": agents_min,
+                "bus_s": bus_min,
+                "tick_us": 1e6 * agents_min / runs[0]["agent_ticks"],  # type: ignore[operator]
+            },
             **{
                 f"{k}_median": statistics.median(x[k] for x in runs)
                 for k in ("wall_s", "cpu_s", "physics_s", "agents_s", "bus_s", "tick_mean_us")
@@ -243,19 +283,31 @@ def main() -> None:
     parser.add_argument("--lockstep-repeats", type=int, default=5)
     parser.add_argument("--skip-sitl", action="store_true", help="the lockstep part only")
     parser.add_argument("--out", default="out/bench")
+    parser.add_argument(
+        "--quiet-load",
+        type=float,
+        default=1.5,
+        help="before each part, wait for the 1-minute load average to fall below this",
+    )
+    parser.add_argument("--quiet-timeout-s", type=float, default=300.0, help="bound of each wait")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     load = LoadSampler()
     host = machine()
+    waits: dict[str, dict[str, float]] = {}
 
-    load.part("lockstep")
+    def part(name: str) -> None:
+        waits[name] = wait_for_quiet(args.quiet_load, args.quiet_timeout_s)
+        load.part(name)
+
+    part("lockstep")
     lockstep = lockstep_runs(args.lockstep_repeats, out)
 
     baseline: dict[str, float] = {}
     runs: list[dict[str, object]] = []
     if not args.skip_sitl:
-        load.part("zenoh baseline")
+        part("zenoh baseline")
         plan = find_free_plan(1, start=9000, step=50)
         raw = bench_raw_rtt(plan.zenoh(0))
         baseline = {
@@ -265,7 +317,7 @@ def main() -> None:
         sizes = [5] if args.quick else [5, 10, 20]
         for n in sizes:
             for cohost in (False, True):
-                load.part(f"sitl n={n} {'cohosted' if cohost else 'process per agent'}")
+                part(f"sitl n={n} {'cohosted' if cohost else 'process per agent'}")
                 runs.append(fleet_run(n, cohost, args.fly_s, out / "agent_runs"))
     loads = load.summary()
 
@@ -273,8 +325,10 @@ def main() -> None:
         f"machine: {host['nproc']} cores, {host['cpu_model']}, Python {host['python']}, "
         f"{host['date']}"
     )
-    for part, la in loads.items():
-        print(f"  load average during {part}: {la['min']:.1f}–{la['max']:.1f}")
+    for name, la in loads.items():
+        w = waits.get(name)
+        waited = f" (waited {w['waited_s']:.0f} s for it to reach {w['load']:.2f})" if w else ""
+        print(f"  load average during {name}: {la['min']:.1f}–{la['max']:.1f}{waited}")
     sim_only = lockstep["simulator only"]
     for label in ("no logs", "with logs"):
         r = lockstep[label]
@@ -285,6 +339,13 @@ def main() -> None:
             f"{r['bus_s_median']:.3f} s; {r['tick_mean_us_median']:.1f} µs per agent tick "
             f"(min {r['tick_mean_us_min']:.1f})"
         )
+        m = r["per_round_min"]
+        print(
+            f"  per-round minimum over the repeats: physics {m['physics_s']:.2f} s, agents "
+            f"{m['agents_s']:.2f} s ({m['tick_us']:.1f} µs per tick), delivery "
+            f"{m['bus_s']:.3f} s"
+        )
+    print(f"  arrival instants: {lockstep['no logs']['runs'][0]['arrival_mission_s']}")
     print(
         f"simulator only (same vehicles, {sim_only['sim_s']:.1f} s simulated, no agents): "
         f"{sim_only['wall_s_median']:.2f} s; lockstep/simulator-only "
@@ -313,6 +374,7 @@ def main() -> None:
             {
                 "machine": host,
                 "load_average": loads,
+                "quiet_waits": waits,
                 "baseline": baseline,
                 "lockstep": lockstep,
                 "runs": runs,

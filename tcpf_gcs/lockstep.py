@@ -136,6 +136,10 @@ class RoundTiming:
     vehicle through its direct link included: telemetry read, setpoint validation), s."""
     bus_s: float = 0.0
     """Delivering the round's messages (:meth:`InProcessBus.flush`), s."""
+    per_round: list[tuple[float, float, float]] | None = None
+    """(physics, agents, delivery) of every round, s, when kept (``keep_rounds``): the runs
+    are deterministic, so round k of two runs is the same work and the per-round minimum over
+    repeats is what the work costs with the interference of a shared machine filtered out."""
 
     @property
     def tick_mean_us(self) -> float:
@@ -172,7 +176,12 @@ class LockstepHarness:
     """The composed fleet; :func:`run_lockstep` drives it through a mission."""
 
     def __init__(
-        self, scenario: Scenario, run_dir: Path | None = None, physics_hz: float = 400.0
+        self,
+        scenario: Scenario,
+        run_dir: Path | None = None,
+        physics_hz: float = 400.0,
+        *,
+        keep_rounds: bool = False,
     ) -> None:
         if not scenario.has_trajectories:
             raise ValueError(f"{scenario.source}: every vehicle needs a trajectory to fly")
@@ -209,7 +218,7 @@ class LockstepHarness:
             self.links[vid] = DirectLink(v)
             self.agents[vid] = Agent(scenario, vid, self.links[vid], self.bus, self.clock, log=log)
         self._k = 0
-        self.timing = RoundTiming()
+        self.timing = RoundTiming(per_round=[] if keep_rounds else None)
 
     def step_round(self) -> None:
         """Physics for one agent period, then one tick of every agent, then delivery."""
@@ -233,6 +242,8 @@ class LockstepHarness:
         tm.physics_s += t1 - t0
         tm.agents_s += t2 - t1
         tm.bus_s += t3 - t2
+        if tm.per_round is not None:
+            tm.per_round.append((t1 - t0, t2 - t1, t3 - t2))
 
     def command_all(self, make: Callable[[], Command], timeout_s: float) -> dict[int, Reply]:
         """Send a command to every agent and step until all replied (bounded in sim time)."""
@@ -274,6 +285,7 @@ def run_lockstep(
     margin_s: float = 2.0,
     max_mission_s: float | None = None,
     on_round: Callable[[LockstepHarness], None] | None = None,
+    keep_rounds: bool = False,
 ) -> LockstepResult:
     """Fly ``scenario`` in the lockstep harness and (optionally) write a run directory.
 
@@ -290,6 +302,8 @@ def run_lockstep(
     on_round
         Called with the harness after every round once the mission is started: fault runs
         cut links (:attr:`LockstepHarness.links`) or change vehicles there.
+    keep_rounds
+        Keep the wall time of every round in :attr:`RoundTiming.per_round` (benchmarks).
     """
     t_wall = time.perf_counter()
     out = Path(run_dir) if run_dir is not None else None
@@ -297,7 +311,7 @@ def run_lockstep(
         out.mkdir(parents=True, exist_ok=True)
         shutil.rmtree(out / "vehicles", ignore_errors=True)  # logs of an earlier run there
         (out / "scenario.toml").write_text(scenario.to_toml(), encoding="utf-8")
-    h = LockstepHarness(scenario, out, physics_hz)
+    h = LockstepHarness(scenario, out, physics_hz, keep_rounds=keep_rounds)
     try:
         replies = h.command_all(Command.prepare, timeout_s=10.0)
         bad = {v: r.message for v, r in replies.items() if not r.ok}

@@ -86,9 +86,12 @@ def test_controller_converges_from_offsets(controller: str, tmp_path: Path) -> N
 
 
 def test_lockstep_is_deterministic(tmp_path: Path) -> None:
-    a = run_lockstep(PAPER, tmp_path / "a", max_mission_s=2.0, margin_s=0.0)
+    # (keeping the rounds' timings, for the benchmarks, changes nothing either)
+    a = run_lockstep(PAPER, tmp_path / "a", max_mission_s=2.0, margin_s=0.0, keep_rounds=True)
     b = run_lockstep(PAPER, tmp_path / "b", max_mission_s=2.0, margin_s=0.0)
     assert a.final_gamma == b.final_gamma
+    assert a.timing is not None and b.timing is not None and b.timing.per_round is None
+    assert a.timing.per_round is not None and len(a.timing.per_round) == a.timing.rounds
     for vid in PAPER.vehicle_ids:
         fa = (tmp_path / "a" / "vehicles" / str(vid) / "flight.csv").read_bytes()
         fb = (tmp_path / "b" / "vehicles" / str(vid) / "flight.csv").read_bytes()
