@@ -22,10 +22,10 @@ During the cut its peers drop it as stale (``stale_timeout_s`` = 0.5 s), it flie
 connection is not lost: it is retransmitted once the link is back and vehicle 2 re-converges.
 
 **The spread bound.** Every vehicle must arrive within ``SPREAD_BOUND_S`` = 0.05 s of the
-others, the bound of the unpartitioned SITL mission (``test_sitl_mission.py``): the link comes
-back ≈ 12 s before arrival, and the exact coordination rate of the paper's schedule is
-0.56 1/s (``docs/theory.md``), so whatever disagreement the partition built up is multiplied by
-≈ e^(−0.56·12) ≈ 1/800 before the vehicles arrive.
+others, the bound of the unpartitioned SITL mission (``tests/proof/test_proof_paper_sitl.py``):
+the link comes back ≈ 12 s before arrival, and the exact coordination rate of the paper's
+schedule is 0.56 1/s (``docs/theory.md``), so whatever disagreement the partition built up
+is multiplied by ≈ e^(−0.56·12) ≈ 1/800 before the vehicles arrive.
 
 Timing (recovery after the link is back, latency over the bridge) is recorded in the flight's
 record, never asserted; ``bench/bench_security.py`` measures it from the same function.

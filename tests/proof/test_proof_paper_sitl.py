@@ -42,6 +42,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
 
 import pytest
@@ -106,6 +107,10 @@ def test_sitl_fleet_arrives_together(flight: SitlFlight) -> None:
     # within a telemetry period (10 Hz) plus a tick.
     for vid, t in flight.outcome.arrival_s.items():
         assert abs(t - s.vehicle(vid).arrival_mission_s) <= 0.11
+    # Every agent flew from the mission time 0 the GCS announced.
+    for vid in s.vehicle_ids:
+        doc = json.loads((Path(s.run_dir) / "vehicles" / str(vid) / "summary.json").read_text())
+        assert doc["t0_utc_ns"] == flight.outcome.t0_utc_ns, vid
 
 
 def test_arrival_instants_agree_with_lockstep(flight: SitlFlight) -> None:
