@@ -17,7 +17,10 @@ and flown for ``--fly-s`` seconds of mission time. From the agents' own summarie
   agent, as a share of one core.
 
 The baseline, measured in the same run: a raw Zenoh ping-pong between two processes (the same
-loopback router/client topology), one way = round trip / 2.
+loopback router/client topology), one way = round trip / 2; once before the fleets (the
+machine as quiet as it gets) and once in every fleet run, during the flight, so that it shares
+the fleet's load (its ~0.5 s of back-to-back round trips also load the fleet for that time).
+A γ sample crosses two hops (agent → the launcher's router → agent), a ping one.
 
 The lockstep harness's wall time for the paper mission (target ≤ 2 s), repeated
 (``--lockstep-repeats``, median reported), without logs (``run_lockstep(scenario)``, the target)
@@ -44,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -228,14 +232,24 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
         view = FleetView(L.session, L.clock.monotonic)
         marks: dict[str, tuple[float, dict[str, float]]] = {}
 
+        loaded: dict[str, float] = {}
+
+        def raw_during_flight() -> None:
+            raw = bench_raw_rtt(find_free_plan(1, start=9000, step=50).zenoh(0))
+            loaded.update(one_way_p50_ms=raw["p50_ms"] / 2, one_way_p99_ms=raw["p99_ms"] / 2)
+
+        pinger = threading.Thread(target=raw_during_flight, daemon=True)
+
         def progress(msg: str) -> None:
             if msg == "fly":
                 marks["start"] = (time.monotonic(), {k: _cpu_s(p) for k, p in agents.items()})
+                pinger.start()
 
         run_mission(
             L.session, L.scenario, view, progress=progress, fly_for_s=fly_s, start_lead_s=1.0
         )
         t1, c1 = time.monotonic(), {k: _cpu_s(p) for k, p in agents.items()}
+        pinger.join(60.0)
         t0, c0 = marks["start"]
         t_window = t1 - t0
         cpu = {k: (c1[k] - c0[k]) / t_window for k in agents}
@@ -273,6 +287,7 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
         "tick_mean_us": statistics.median(tick_mean_us),
         "cpu_per_agent_core_share": per_agent_cpu,
         "cpu_agent_processes": cpu,
+        "raw_during_flight": loaded,
     }
 
 
@@ -363,11 +378,14 @@ def main() -> None:
         )
     for r in runs:
         ratio = r["latency_p99_ms"] / baseline["raw_one_way_p99_ms"]
+        loaded = r["raw_during_flight"]
         print(
             f"{r['n']:>3} {r['agents']:<18} {r['latency_p50_ms']:8.3f} {r['latency_p99_ms']:8.3f} "
             f"{ratio:8.1f} {r['age_at_use_p99_ms']:8.2f} {r['loop_lateness_p99_ms']:10.2f} "
             f"{r['loop_missed_periods']:6d} {100 * r['cpu_per_agent_core_share']:8.1f}% "
-            f"{r['tick_mean_us']:5.0f}µs {r['bring_up_s']:7.1f}s"
+            f"{r['tick_mean_us']:5.0f}µs {r['bring_up_s']:7.1f}s  raw during the flight: "
+            f"p50 {loaded.get('one_way_p50_ms', math.nan):.3f} "
+            f"p99 {loaded.get('one_way_p99_ms', math.nan):.3f} ms"
         )
     (out / "agent.json").write_text(
         json.dumps(

@@ -299,7 +299,9 @@ class Agent:
 
     def tick(self) -> None:
         """One agent period: link I/O, commands, γ, setpoint, telemetry, log."""
-        now = self.clock.monotonic()
+        clock = self.clock
+        now = clock.monotonic()
+        wall_now = clock.wall_ns()  # the same instant: the arrival instants of γ samples
         self.link.poll(now)
         st = self.link.state()
         link_ok = self.link.link_ok(now, self.config.link_timeout_s)
@@ -321,11 +323,12 @@ class Agent:
             self._link_lost_at = now
         if self.frames is None and st is not None and st.ekf_origin is not None:
             self.frames = FrameMap(self.scenario.mission.origin.geodetic, st.ekf_origin)
-        clock = self.clock
-        t0_ns = self.t0_ns  # mission_time(), inline (it is read twice a tick)
-        mission_t = math.nan if t0_ns is None else (clock.wall_ns() - t0_ns) / 1e9
+        # Mission time at ``now`` (not after the link's poll, whose duration would otherwise
+        # count in every sample's transport latency and shift its arrival against the schedule).
+        t0_ns = self.t0_ns
+        mission_t = math.nan if t0_ns is None else (wall_now - t0_ns) / 1e9
         self._update_vehicle(st, link_ok, now)
-        self._drain_inbox(now, mission_t)
+        self._drain_inbox(now, wall_now, mission_t)
         self._process_commands(st, mission_t)
         if self._airborne_at_boot is None and st is not None and link_ok:
             self._airborne_at_boot = st.armed and st.landed_state == int(LandedState.IN_AIR)
@@ -382,7 +385,9 @@ class Agent:
         self._p_enu = self.frames.point_to_enu(self._p_ned)
         self._v_enu = self.frames.vector_to_enu(v)
 
-    def _drain_inbox(self, now: float, mission_t: float) -> None:
+    def _drain_inbox(self, now: float, wall_now: int, mission_t: float) -> None:
+        """Hand the queued samples to the emulator with their arrival instants (``now``,
+        ``wall_now``, ``mission_t``: the same instant on the three clocks)."""
         inbox = self._inbox
         if not inbox:
             return
@@ -394,7 +399,7 @@ class Agent:
                 continue
             if isnan(mission_t):
                 # No mission start known here, but neighbours fly one: remember them (rejoin).
-                wall_rx = self.clock.wall_ns() - round((now - rx_s) * 1e9)
+                wall_rx = wall_now - round((now - rx_s) * 1e9)
                 self._heard.append((wall_rx, sent_t, sender, g, gd))
                 continue
             offer(sender, g, gd, sent_t, mission_t - (now - rx_s))  # arrival, mission time

@@ -13,6 +13,7 @@ stdout, runs until SIGINT/SIGTERM, then writes its logs and exits 0.
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 from collections.abc import Sequence
@@ -157,6 +158,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"zenoh {zs.describe()})",
             flush=True,
         )
+    # Everything built so far (scenario, trajectories, zenoh, numpy) lives for the whole run:
+    # out of the collector's reach, full collections stay short instead of pausing the loop.
+    gc.freeze()
     try:
         host.run(args.duration_s)
     finally:
