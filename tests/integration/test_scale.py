@@ -8,8 +8,9 @@ with PX4's vertical speed limits can fly them as shipped:
 :func:`test_planned_vertical_speeds_are_within_the_autopilot_limits` checks it.
 
 The flight helpers are shared with ``bench/bench_scale.py``, which times the same flights for
-n = 5, 10, 20 (co-hosted SITL with 20 vehicles runs there only: it would take most of the CI
-budget of a 2-core machine, see docs/benchmarks.md § Scale).
+n = 5, 10, 20 and flies co-hosted SITL with 10 and 20 vehicles (there only: the 10-vehicle flight
+alone takes ~60 s on a 2-core machine, more than the CI budget of these tests; see
+docs/benchmarks.md § Scale). In CI: the two lockstep flights (~6 s and ~13 s).
 """
 
 from __future__ import annotations
