@@ -11,10 +11,10 @@ racing to catch up; the skipped time is reported.
 
 :class:`LoopStats` tells the two causes of a missed deadline apart: a *late wake-up* (the loop
 was idle, waiting for the tick, and the operating system resumed it late — another process
-had the core) or a *backlog* (earlier ticks ran long: the process's own work). It also counts
-*overruns* (a tick whose own wall time exceeds the period), ticks *preempted* in the middle
-(wall time exceeding CPU time by half a period), the longest catch-up, involuntary context
-switches and garbage-collection pauses.
+had the core, or a tick of the late run was *preempted* in the middle: wall time above its
+CPU time by half a period) or an *overrun* (a tick of the late run needed more CPU time than
+a period: the process's own deadline miss). It also counts wall-time overruns, the longest
+catch-up, start lateness, involuntary context switches and garbage-collection pauses.
 
 The rigid bodies are integrated one by one with :func:`~sim_vehicles.dynamics.step_flat`,
 or, with ``batched=True``, together by :class:`~sim_vehicles.dynamics.BatchedDynamics`.
@@ -151,11 +151,16 @@ class LoopStats:
     late_wakeups: int = 0
     """Of :attr:`missed_deadlines`: ticks the loop was waiting for (idle, its previous tick
     done in time) and resumed late — the OS did not run the process in time."""
-    backlog_ticks: int = 0
-    """Of :attr:`missed_deadlines`: ticks late because earlier ticks ran long (the
-    process's own work), so the loop was still catching up."""
+    late_after_preemption: int = 0
+    """Of :attr:`missed_deadlines`: late because an earlier tick of the same late run was
+    descheduled in the middle (:attr:`preempted_ticks`) — the OS's doing as well."""
+    late_after_overrun: int = 0
+    """Of :attr:`missed_deadlines`: late because an earlier tick of the same late run needed
+    more CPU time than a period — the process's own deadline misses."""
     overruns: int = 0
-    """Ticks whose own wall time exceeded the tick period."""
+    """Ticks whose own wall time exceeded the tick period (whatever the cause)."""
+    cpu_overruns: int = 0
+    """Ticks whose CPU time exceeded the tick period: the work of a tick did not fit in it."""
     preempted_ticks: int = 0
     """Ticks whose wall time exceeded their CPU time by more than half a period (the
     process was descheduled in the middle of the tick)."""
@@ -253,8 +258,10 @@ class VehicleHost:
         self.missed_deadlines = 0
         self.resyncs = 0
         self.late_wakeups = 0
-        self.backlog_ticks = 0
+        self.late_after_preemption = 0
+        self.late_after_overrun = 0
         self.overruns = 0
+        self.cpu_overruns = 0
         self.preempted_ticks = 0
         self.catch_up_ticks_max = 0
         self.involuntary_switches = 0
@@ -319,6 +326,7 @@ class VehicleHost:
         hist_step, hist_tick, hist_late = self.histogram, self.tick_histogram, self.late_histogram
         waited = True  # the loop waited (was idle) since the previous tick ended
         run_late = 0
+        cause = ""  # what made the current run of late ticks late
         step_all = self.step_all
         eps = self.endpoints
         gc_watch.start()
@@ -341,14 +349,20 @@ class VehicleHost:
                     self.missed_deadlines += 1
                     if waited:
                         self.late_wakeups += 1
-                    else:
-                        self.backlog_ticks += 1
+                        cause = "wakeup"
+                    elif cause == "overrun":
+                        self.late_after_overrun += 1
+                    elif cause == "preempted":
+                        self.late_after_preemption += 1
+                    else:  # the run of late ticks began with a late wake-up
+                        self.late_wakeups += 1
                 if late > period:
                     run_late += 1
                     if run_late > self.catch_up_ticks_max:
                         self.catch_up_ticks_max = run_late
                 else:
                     run_late = 0
+                    cause = ""
                 hist_late.add(late)
                 waited = False
                 start = clock()
@@ -363,10 +377,15 @@ class VehicleHost:
                     ep.flush()
                 end = clock()
                 d = end - start
+                c = cpu() - c0
                 if d > period:
                     self.overruns += 1
-                if d - (cpu() - c0) > half:
+                if c > period:
+                    self.cpu_overruns += 1
+                    cause = cause or "overrun"
+                if d - c > half:
                     self.preempted_ticks += 1
+                    cause = cause or "preempted"
                 hist_tick.add(d)
                 busy += d
                 load_busy += d
@@ -412,8 +431,10 @@ class VehicleHost:
             tick_time_p99_s=self.tick_histogram.quantile(0.99),
             busy_fraction=busy / wall if wall > 0 else 0.0,
             late_wakeups=self.late_wakeups,
-            backlog_ticks=self.backlog_ticks,
+            late_after_preemption=self.late_after_preemption,
+            late_after_overrun=self.late_after_overrun,
             overruns=self.overruns,
+            cpu_overruns=self.cpu_overruns,
             preempted_ticks=self.preempted_ticks,
             start_lateness_p99_s=self.late_histogram.quantile(0.99),
             start_lateness_max_s=self.late_histogram.max_s,

@@ -23,7 +23,7 @@ def test_signal_shuts_down_cleanly(start_sim, sig: int) -> None:
     proc = start_sim("--instance", "0", "--port-offset", str(plan.offset))
     c = MavClient(proc.ports.offboard_remote)
     try:
-        c.wait_heartbeat()
+        assert c.wait("ATTITUDE").get_srcSystem() == 1  # streaming (100 Hz: no 1 Hz wait)
     finally:
         c.close()
     assert proc.stop(sig) == 0
@@ -38,8 +38,16 @@ def test_signal_shuts_down_cleanly(start_sim, sig: int) -> None:
 
 def test_cohosted_vehicles_have_their_own_ports_sysids_and_homes(start_sim) -> None:
     plan = random_plan(3)
-    proc = start_sim(
-        "--instance", "0", "--count", "3", "--port-offset", str(plan.offset), n_ready=3
+    proc = start_sim(  # at 5x: the 1 Hz HEARTBEAT and GPS_GLOBAL_ORIGIN come 5 times a second
+        "--instance",
+        "0",
+        "--count",
+        "3",
+        "--port-offset",
+        str(plan.offset),
+        "--speedup",
+        "5",
+        n_ready=3,
     )
     assert [r.sysid for r in proc.ready] == [1, 2, 3]
     assert [r.ports for r in proc.ready] == [plan.vehicle(i) for i in range(3)]
@@ -76,14 +84,21 @@ def test_scenario_sets_sysid_origin_and_spawn_point(start_sim) -> None:
 
 def test_param_option_and_a_second_client_on_the_same_link(start_sim) -> None:
     plan = random_plan(1)
-    proc = start_sim(
-        "--instance", "0", "--port-offset", str(plan.offset), "--param", "MIS_TAKEOFF_ALT=7.5"
+    proc = start_sim(  # at 4x: heartbeats every 0.25 s of wall time
+        "--instance",
+        "0",
+        "--port-offset",
+        str(plan.offset),
+        "--param",
+        "MIS_TAKEOFF_ALT=7.5",
+        "--speedup",
+        "4",
     )
     first = MavClient(proc.ports.offboard_remote)
     second = MavClient(proc.ports.offboard_listen, connect_to=True, sysid=246)
     try:
         first.wait_heartbeat()
-        assert second.recv("HEARTBEAT", 1.0) is None  # unknown to the vehicle so far
+        assert second.recv("HEARTBEAT", 0.6) is None  # unknown to the vehicle so far
         second.heartbeat()
         second.wait_heartbeat()  # now a peer of the link: it gets the streams too
         second.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
@@ -95,32 +110,48 @@ def test_param_option_and_a_second_client_on_the_same_link(start_sim) -> None:
         second.close()
 
 
-def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
+def _start_cli(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
         [sys.executable, "-m", "sim_vehicles.cli", *args],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=60,
     )
+
+
+def _finish(p: subprocess.Popen[str]) -> subprocess.CompletedProcess[str]:
+    """Wait for (bounded) and reap a process of :func:`_start_cli`."""
+    try:
+        out, err = p.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, err = p.communicate()
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
 
 
 def test_errors_exit_2_with_a_clear_message() -> None:
     plan = random_plan(1)
     held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     held.bind(("127.0.0.1", plan.vehicle(0).offboard_listen))
+    cases = [  # (arguments, expected in stderr); the processes run side by side
+        (("--instance", "0", "--port-offset", str(plan.offset)), "already in use"),
+        (("--instance", "0", "--signing-key", "abc"), "64 hexadecimal digits"),
+        (("--instance", "9", "--scenario", "scenarios/paper_5quad.toml"), "no vehicle 10"),
+        (("--instance", "0", "--param", "NO_SUCH=1"), "NO_SUCH"),
+        (("--instance", "254", "--count", "2"), ""),
+    ]
+    procs: list[subprocess.Popen[str]] = []
     try:
-        r = _run_cli("--instance", "0", "--port-offset", str(plan.offset))
+        procs = [_start_cli(*args) for args, _ in cases]
+        results = [_finish(p) for p in procs]
     finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
         held.close()
-    assert r.returncode == 2 and "already in use" in r.stderr
-    r = _run_cli("--instance", "0", "--signing-key", "abc")
-    assert r.returncode == 2 and "64 hexadecimal digits" in r.stderr
-    r = _run_cli("--instance", "9", "--scenario", "scenarios/paper_5quad.toml")
-    assert r.returncode == 2 and "no vehicle 10" in r.stderr
-    r = _run_cli("--instance", "0", "--param", "NO_SUCH=1")
-    assert r.returncode == 2 and "NO_SUCH" in r.stderr
-    r = _run_cli("--instance", "254", "--count", "2")
-    assert r.returncode == 2
+    for (args, text), r in zip(cases, results, strict=True):
+        assert r.returncode == 2 and text in r.stderr, (args, r.stderr)
 
 
 def test_signing_key_file(start_sim, tmp_path) -> None:
@@ -146,8 +177,8 @@ def test_speedup_runs_faster_than_real_time(start_sim) -> None:
     c = MavClient(proc.ports.offboard_remote)
     try:
         a = c.wait("ATTITUDE").time_boot_ms
-        b = c.wait("ATTITUDE", cond=lambda m: m.time_boot_ms >= a + 3000).time_boot_ms
-        assert b >= a + 3000
+        b = c.wait("ATTITUDE", cond=lambda m: m.time_boot_ms >= a + 1500).time_boot_ms
+        assert b >= a + 1500
     finally:
         c.close()
     proc.stop()

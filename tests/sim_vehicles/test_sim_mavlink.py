@@ -297,7 +297,8 @@ def test_takeoff_hover_and_land_with_command_int(flying) -> None:
 
 def test_parameter_set_changes_takeoff_altitude(start_sim) -> None:
     plan = random_plan(1)
-    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", SPEEDUP)
+    # Nothing streams from the test here: 4x simulation time, the takeoff in a quarter.
+    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", "4")
     c = MavClient(proc.ports.offboard_remote)
     try:
         c.wait_heartbeat()
