@@ -14,7 +14,7 @@ from conftest import MavClient, SimProcess, mavlink, random_plan
 from sim_vehicles.px4 import FlightMode, LandedState
 from sim_vehicles.vehicle import PX4_SITL_HOME
 
-SPEEDUP = "2"
+SPEEDUP = "3"
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 DENIED = mavlink.MAV_RESULT_DENIED
@@ -40,7 +40,7 @@ def idle_vehicle() -> Iterator[tuple[SimProcess, MavClient]]:
 def flying(start_sim) -> Iterator[tuple[SimProcess, MavClient]]:
     """A vehicle armed and hovering at the takeoff altitude, in AUTO.LOITER.
 
-    COM_OF_LOSS_T is 2 s (1 s wall at speedup 2) so that a test thread streaming setpoints
+    COM_OF_LOSS_T is 3 s (1 s wall at speedup 3) so that a test thread streaming setpoints
     at 20 Hz on a loaded machine does not trip the failsafe by accident.
     """
     plan = random_plan(1)
@@ -52,7 +52,7 @@ def flying(start_sim) -> Iterator[tuple[SimProcess, MavClient]]:
         "--speedup",
         SPEEDUP,
         "--param",
-        "COM_OF_LOSS_T=2",
+        "COM_OF_LOSS_T=3",
     )
     c = MavClient(proc.ports.offboard_remote)
     try:

@@ -93,17 +93,18 @@ async def _fly(port: int) -> dict[str, object]:
 
 def test_mavsdk_flies_it_like_px4_sitl(start_sim) -> None:
     plan = random_plan(1)
-    # COM_OF_LOSS_T = 3 s: MAVSDK's 20 Hz setpoint thread must not trip the offboard failsafe
-    # when this shared machine stalls it (the failsafe itself is tested elsewhere).
+    # COM_OF_LOSS_T = 4.5 s (1.5 s of wall time at 3x): MAVSDK's 20 Hz setpoint thread must
+    # not trip the offboard failsafe when this shared machine stalls it (the failsafe itself
+    # is tested elsewhere).
     proc = start_sim(
         "--instance",
         "0",
         "--port-offset",
         str(plan.offset),
         "--speedup",
-        "2",
+        "3",
         "--param",
-        "COM_OF_LOSS_T=3",
+        "COM_OF_LOSS_T=4.5",
     )
     seen = asyncio.run(asyncio.wait_for(_fly(proc.ports.offboard_remote), 180))
     assert seen["sysid"] == 1

@@ -43,8 +43,15 @@ def _frame(enc: mav2.MAVLink, msg) -> bytes:
 
 def test_signing_accepts_the_key_and_rejects_and_counts_the_rest(start_sim) -> None:
     plan = random_plan(1)
-    proc = start_sim(
-        "--instance", "0", "--port-offset", str(plan.offset), "--signing-key", KEY.hex()
+    proc = start_sim(  # 4x: the 1 Hz HEARTBEAT and 5 Hz SYS_STATUS sooner
+        "--instance",
+        "0",
+        "--port-offset",
+        str(plan.offset),
+        "--signing-key",
+        KEY.hex(),
+        "--speedup",
+        "4",
     )
     assert proc.ready[0].signing
     ports = proc.ports
@@ -60,13 +67,16 @@ def test_signing_accepts_the_key_and_rejects_and_counts_the_rest(start_sim) -> N
         assert good.command(*req) == ACCEPTED
         dest = ("127.0.0.1", ports.offboard_listen)
 
-        def command_frame(enc):
+        def command_frame(enc, command: int = req[0]):
             return _frame(
-                enc, mav2.MAVLink_command_long_message(1, 1, req[0], 0, req[1], 0, 0, 0, 0, 0, 0)
+                enc, mav2.MAVLink_command_long_message(1, 1, command, 0, req[1], 0, 0, 0, 0, 0, 0)
             )
 
-        def acked() -> bool:
-            deadline = time.monotonic() + 1.5
+        signed = _encoder(key=KEY)
+
+        def next_ack() -> int:
+            """The command of the next COMMAND_ACK this peer receives (bounded wait)."""
+            deadline = time.monotonic() + 10.0
             while time.monotonic() < deadline:
                 try:
                     data, _ = raw.recvfrom(65535)
@@ -74,22 +84,24 @@ def test_signing_accepts_the_key_and_rejects_and_counts_the_rest(start_sim) -> N
                     continue
                 for m in mav2.MAVLink(None, 245, 190).parse_buffer(data) or []:
                     if m.get_type() == "COMMAND_ACK":
-                        return True
-            return False
+                        return m.command
+            raise AssertionError("no COMMAND_ACK within 10 s")
 
-        raw.sendto(command_frame(_encoder()), dest)  # unsigned
-        assert not acked()
-        raw.sendto(command_frame(_encoder(key=OTHER_KEY)), dest)  # wrong key
-        assert not acked()
-        signed = _encoder(key=KEY)
+        def refused(frame: bytes) -> bool:
+            """Send ``frame``, then a correctly signed probe (another command) from the same
+            socket: the vehicle handles datagrams in order, so the first ACK back is the
+            probe's exactly when ``frame`` got none."""
+            raw.sendto(frame, dest)
+            raw.sendto(command_frame(signed, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL), dest)
+            return next_ack() == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+
+        assert refused(command_frame(_encoder()))  # unsigned
+        assert refused(command_frame(_encoder(key=OTHER_KEY)))  # wrong key
         frame = command_frame(signed)
         raw.sendto(frame, dest)  # the right key: answered, to this peer
-        assert acked()
-        raw.sendto(frame, dest)  # replayed (same timestamp): refused
-        assert not acked()
-        old = command_frame(_encoder(key=KEY, timestamp=1000))  # a new stream from 2015
-        raw.sendto(old, dest)
-        assert not acked()
+        assert next_ack() == req[0]
+        assert refused(frame)  # replayed (same timestamp)
+        assert refused(command_frame(_encoder(key=KEY, timestamp=1000)))  # a new stream from 2015
         # Live counters: SYS_STATUS.errors_count1 = signature rejections.
         s = good.wait("SYS_STATUS", 5.0, lambda m: m.errors_count1 >= 4)
         assert s.errors_count1 == 4
@@ -214,7 +226,8 @@ def _valid_frames(rng: random.Random) -> list[bytes]:
 
 def test_fuzzed_input_leaves_the_vehicle_flying(start_sim) -> None:
     plan = random_plan(1)
-    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", "2")
+    # Nothing streams from the test: 4x simulation time (the takeoff in a quarter).
+    proc = start_sim("--instance", "0", "--port-offset", str(plan.offset), "--speedup", "4")
     c = MavClient(proc.ports.offboard_remote)
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rng = random.Random(1234)
