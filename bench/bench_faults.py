@@ -6,7 +6,8 @@ and prints the tables of ``docs/benchmarks.md`` § Faults and bad input.
 It flies the very flights the integration tests check (``tests/integration/test_sitl_faults.py``
 and ``test_sitl_bad_input.py``: the same functions, imported from there), one fleet at a time,
 and measures from their records, the agents' flight logs and summaries and the simulators'
-counters:
+counters. The faults overlap in one flight (the link of vehicle 2 cut from 5 s to 7 s,
+vehicle 4's simulator killed at 6 s, the GCS at 9 s):
 
 * **vehicle process killed** (SIGKILL of vehicle 4's simulator at mission time 6 s): time until
   its agent declares the MAVLink link lost (its flight log) and sends its WARNING event; whether
@@ -46,11 +47,9 @@ from test_sitl_bad_input import (  # noqa: E402  (the flights live with their te
 from test_sitl_faults import (  # noqa: E402
     DEAD_VEHICLE,
     RELAYED,
+    FaultFlight,
     FlightRecord,
-    GcsFaultFlight,
-    LinkLossFlight,
-    fly_link_loss,
-    fly_vehicle_and_gcs_faults,
+    fly_faults,
 )
 
 _NAN = float("nan")
@@ -83,7 +82,7 @@ def _lateness_p99_ms(f: FlightRecord) -> float:
     return max(f.summary(v)["loop"]["lateness_p99_ms"] for v in range(1, 6))
 
 
-def measure_gcs_faults(f: GcsFaultFlight) -> dict[str, Any]:
+def measure_gcs_faults(f: FaultFlight) -> dict[str, Any]:
     kill = f.at("kill_vehicle")
     rows = f.rows(DEAD_VEHICLE)
     lost = _first(rows, kill, lambda r: r["link_ok"] == "0")
@@ -108,8 +107,7 @@ def measure_gcs_faults(f: GcsFaultFlight) -> dict[str, Any]:
         "vehicle_kill_to_agent_event_s": event - kill,
         "neighbours_stale_counts": stale,
         "others_arrival_spread_s": _spread(others),
-        "all_arrival_spread_s": _spread(list(arrivals.values())),
-        "arrival_mean_s": statistics.fmean(others),
+        "others_arrival_mean_s": statistics.fmean(others),
         "gcs_returncode": f.gcs_returncode,
         "monitor_start_to_first_refresh_s": lines[0] if lines else _NAN,
         "monitor_start_to_every_vehicle_s": full[0] if full else _NAN,
@@ -119,7 +117,7 @@ def measure_gcs_faults(f: GcsFaultFlight) -> dict[str, Any]:
     }
 
 
-def measure_link_loss(f: LinkLossFlight) -> dict[str, Any]:
+def measure_link_loss(f: FaultFlight) -> dict[str, Any]:
     cut, resume = f.marks_ns["cut"], f.marks_ns["resume"]
     cut_s, resume_s = f.at("cut"), f.at("resume")
     rows = f.rows(RELAYED)
@@ -136,7 +134,6 @@ def measure_link_loss(f: LinkLossFlight) -> dict[str, Any]:
 
     e_max = max((float(r["e_pf_m"]) for r in rows if r["e_pf_m"] != "nan"), default=_NAN)
     refused = {v: _sim_counters(f, v).get("invalid_setpoint", 0) for v in range(1, 6)}
-    arrivals = _arrivals(f)
     return {
         "cut_to_agent_link_lost_s": lost - cut_s,
         "cut_to_vehicle_failsafe_hold_s": (hold - cut) / 1e9 if hold else _NAN,
@@ -149,8 +146,6 @@ def measure_link_loss(f: LinkLossFlight) -> dict[str, Any]:
             for v in range(1, 6)
         },
         "setpoints_refused_by_vehicles": refused,
-        "arrival_spread_s": _spread(list(arrivals.values())),
-        "arrival_mean_s": statistics.fmean(arrivals.values()),
         "relay_dropped_datagrams": f.relay_dropped,
         "loop_lateness_p99_ms": _lateness_p99_ms(f),
     }
@@ -208,8 +203,8 @@ def print_tables(doc: dict[str, Any]) -> None:
             "vehicle 4's simulator killed → its agent declares the link lost",
         ),
         (g, "vehicle_kill_to_agent_event_s", "… → its agent's WARNING event sent"),
-        (g, "others_arrival_spread_s", "… arrival spread of the 4 others"),
-        (g, "all_arrival_spread_s", "GCS (`mission run`) killed → arrival spread of all 5"),
+        (g, "others_arrival_spread_s", "arrival spread of the 4 others (all three faults)"),
+        (g, "others_arrival_mean_s", "mean arrival of the 4 others"),
         (g, "monitor_start_to_first_refresh_s", "new `tcpf-gcs monitor` started → first refresh"),
         (g, "monitor_start_to_every_vehicle_s", "… → first refresh with every vehicle and its γ"),
         (g, "status_wall_s", "`tcpf-gcs status --json`, wall time"),
@@ -219,8 +214,6 @@ def print_tables(doc: dict[str, Any]) -> None:
         (k, "resume_to_offboard_accepted_s", "link restored → OFFBOARD accepted again"),
         (k, "resume_to_on_path_1m_s", "link restored → ‖e_PF‖ < 1 m"),
         (k, "relayed_e_pf_max_m", "largest ‖e_PF‖ of the relayed vehicle (m)"),
-        (k, "arrival_spread_s", "arrival spread after the link loss"),
-        (k, "arrival_mean_s", "mean arrival after the link loss"),
         (b, "arrival_spread_s", "arrival spread under bad input"),
         (b, "arrival_mean_s", "mean arrival under bad input (the fault-free reference)"),
     ]
@@ -279,8 +272,9 @@ def main() -> None:
         "bad_input": [],
     }
     for k in range(args.repeat):
-        doc["gcs_faults"].append(measure_gcs_faults(fly_vehicle_and_gcs_faults(runs / f"gcs{k}")))
-        doc["link_loss"].append(measure_link_loss(fly_link_loss(runs / f"link{k}")))
+        faults = fly_faults(runs / f"faults{k}")
+        doc["gcs_faults"].append(measure_gcs_faults(faults))
+        doc["link_loss"].append(measure_link_loss(faults))
         doc["bad_input"].append(measure_bad_input(fly_bad_input(runs / f"bad{k}")))
     doc["machine"]["load_after"] = os.getloadavg()
     out.mkdir(parents=True, exist_ok=True)

@@ -1,9 +1,11 @@
 """Security of a whole SITL fleet: MAVLink 2 signing, Zenoh authentication, loopback only.
 
-Three fleets of the paper scenario (one after the other), real processes:
+Two fleets of the paper scenario (one after the other), real processes. The first,
+:func:`fly_secured`, is secured both ways at once (MAVLink signing and Zenoh user/password)
+and flies the whole paper mission, commanded by an authenticated GCS session:
 
 * **MAVLink 2 signing** (``FleetOptions(signing_key_file=...)``: every simulator and agent
-  shares one key). The fleet flies the whole paper mission. While it runs the test, with
+  shares one key). While the mission runs the test, with
   pymavlink's MAVLink 2 dialect on plain UDP sockets, sends every vehicle unsigned and
   wrongly signed COMMAND_LONGs on both of its ports (force-disarm, DO_SET_MODE AUTO.LAND,
   NAV_LAND, REQUEST_MESSAGE) and sends every agent a spoofed HEARTBEAT of its vehicle claiming
@@ -21,9 +23,9 @@ Three fleets of the paper scenario (one after the other), real processes:
   mode opens (a peer retries its connections in the background) but receives no γ while an
   authenticated GCS receives hundreds, and its ARM gets no answer (the vehicles stay
   disarmed); ``tcpf-gcs status`` fails without credentials and works with them; the
-  authenticated GCS flies arm → takeoff → prepare → start → 3 s → hold.
-* **Loopback only**: ``tcpf-fleet up`` with default options (the CLI, as a user runs it);
-  every inet socket of the launcher and of each of its ten children, from
+  authenticated GCS flies the mission (arm → takeoff → prepare → start → arrival).
+* **Loopback only** (the second fleet): ``tcpf-fleet up`` with default options (the CLI, as
+  a user runs it); every inet socket of the launcher and of each of its ten children, from
   ``/proc/<pid>/fd`` and ``/proc/<pid>/net/{tcp,tcp6,udp,udp6}``, is bound to 127.0.0.1.
 """
 
@@ -281,144 +283,19 @@ def _sim_counters(L: FleetLauncher, vid: int) -> dict[str, int]:
 
 
 @dataclass
-class SignedFlight:
+class SecuredFlight:
+    """What the secured fleet's flight showed (see :func:`fly_secured`)."""
+
     run_dir: Path
     sim_ready_lines: list[str] = field(default_factory=list)
+    # MAVLink 2 signing
     probes: dict[int, VehicleProbe] = field(default_factory=dict)
     spoofs_sent: dict[int, int] = field(default_factory=dict)
     probes_done_mission_s: float = math.nan
     arrivals: dict[int, float] = field(default_factory=dict)
     sim_counters: dict[int, dict[str, int]] = field(default_factory=dict)
     agent_mavlink: dict[int, dict[str, int]] = field(default_factory=dict)
-
-
-def fly_signed(run_dir: Path) -> SignedFlight:
-    """The signing flight (module docstring); the fleet is down (checked) when it returns."""
-    key = secrets.token_bytes(32)
-    key_file = run_dir.parent / "fleet.key"
-    key_file.parent.mkdir(parents=True, exist_ok=True)
-    key_file.write_text(key.hex() + "\n")
-    L = launch(SCENARIO, run_dir, signing_key_file=key_file)
-    f = SignedFlight(run_dir)
-    mission: dict[str, Any] = {}
-    flyer: threading.Thread | None = None
-    try:
-        L.up()
-        f.sim_ready_lines = [
-            line
-            for p in L.supervisor.processes.values()
-            for line in p.ready_lines
-            if "sysid" in line
-        ]
-        view = FleetView(L.session, L.clock.monotonic, run_dir / "gcs" / "events.csv")
-
-        def fly() -> None:
-            try:
-                mission["out"] = run_mission(
-                    L.session, L.scenario, view, start_lead_s=1.5, land=False, hold_after_s=0.0
-                )
-            except BaseException as exc:  # re-raised by the test thread
-                mission["error"] = exc
-
-        flyer = threading.Thread(target=fly, name="mission")
-        flyer.start()
-        ids = list(L.scenario.vehicle_ids)
-
-        def running() -> bool:
-            snap = view.snapshot()
-            return "error" in mission or all(
-                v in snap and snap[v].telemetry.phase == AgentPhase.RUNNING for v in ids
-            )
-
-        _wait(running, 180.0, "every agent running the mission")
-        if "error" not in mission:
-            for vid in ids:
-                f.spoofs_sent[vid] = _spoof_agent(L.plan.vehicle(vid - 1), vid)
-            for vid in ids:
-                f.probes[vid] = _probe_vehicle(L.plan.vehicle(vid - 1), vid, key)
-            snap = view.snapshot()
-            f.probes_done_mission_s = max(s.mission_time_s for s in snap.values())
-        flyer.join(120.0)
-        view.close()
-    finally:
-        if flyer is not None and flyer.is_alive():
-            flyer.join(120.0)
-        L.down()
-        assert_all_down(L)
-    if "error" in mission:
-        raise mission["error"]
-    for vid in L.scenario.vehicle_ids:
-        s = _summary(run_dir, vid)
-        f.arrivals[vid] = s["arrival_mission_s"]
-        f.agent_mavlink[vid] = s["mavlink"]
-        f.sim_counters[vid] = _sim_counters(L, vid)
-    return f
-
-
-@pytest.fixture(scope="module")
-def signed_flight(tmp_path_factory: pytest.TempPathFactory) -> SignedFlight:
-    return fly_signed(tmp_path_factory.mktemp("signed") / "run")
-
-
-def test_the_signed_fleet_flies_the_paper_mission(signed_flight: SignedFlight) -> None:
-    f = signed_flight
-    assert len(f.sim_ready_lines) == 5 and all("signing=on" in x for x in f.sim_ready_lines)
-    assert all(t is not None for t in f.arrivals.values()), f.arrivals
-    assert max(f.arrivals.values()) - min(f.arrivals.values()) <= 0.05, f.arrivals
-    for vid, counters in f.agent_mavlink.items():  # the agents heard only signed frames...
-        assert counters["rx_frames"] > 1000, (vid, counters)
-    for vid, counters in f.sim_counters.items():  # ...and the vehicles only signed setpoints
-        assert counters["frames_in"] > 1000 and counters["invalid_setpoint"] == 0, (vid, counters)
-
-
-def test_unsigned_and_wrongly_signed_commands_are_refused(signed_flight: SignedFlight) -> None:
-    f = signed_flight
-    assert sorted(f.probes) == [1, 2, 3, 4, 5]
-    for vid, p in f.probes.items():
-        assert p.attack_frames == 12
-        # Counted live (SYS_STATUS errors_count1), exactly, and never answered...
-        assert p.rejected_after - p.rejected_before == p.attack_frames, p
-        assert p.answers_to_attackers == 0, p
-        # ...while the same request signed with the key is.
-        assert p.signed_ack == mav2.MAV_RESULT_ACCEPTED, p
-        # Not disarmed, not landing: still flying the mission.
-        assert p.armed_after and p.mode_after == "OFFBOARD", p
-        # The simulator's own counters at shutdown: the 8 unsigned frames (4 per port) and
-        # the 4 of the wrong key, nothing else.
-        c = f.sim_counters[vid]
-        assert (c["unsigned_rejected"], c["bad_signature"]) == (8, 4), (vid, c)
-
-
-def test_the_attacks_changed_nothing_in_the_flight(signed_flight: SignedFlight) -> None:
-    f = signed_flight
-    for vid in f.probes:
-        path = f.run_dir / "vehicles" / str(vid) / "flight.csv"
-        with path.open() as fh:
-            header = fh.readline().strip().split(",")
-            rows = [dict(zip(header, line.strip().split(","), strict=True)) for line in fh]
-        flown = [r for r in rows if r["t_mission_s"] != "nan" and float(r["t_mission_s"]) >= 0]
-        # Until the last probe and beyond: armed, OFFBOARD, the agent never handed over.
-        assert float(flown[-1]["t_mission_s"]) > f.probes_done_mission_s
-        assert {r["armed"] for r in flown} == {"1"}, vid
-        assert {r["mode"] for r in flown} == {"OFFBOARD"}, vid
-        assert {r["phase"] for r in flown} <= {"RUNNING", "ARRIVED"}, vid
-
-
-def test_agents_refuse_a_spoofed_vehicle(signed_flight: SignedFlight) -> None:
-    f = signed_flight
-    for vid, sent in f.spoofs_sent.items():
-        c = f.agent_mavlink[vid]
-        # One unsigned, one wrongly signed HEARTBEAT; the vehicle itself signs everything.
-        assert sent == 2
-        assert (c["unsigned_rejected"], c["bad_signature"]) == (1, 1), (vid, c)
-
-
-# ------------------------------------------------------------------------------ Zenoh auth
-
-
-@dataclass
-class AuthFlight:
-    run_dir: Path
+    # Zenoh user/password
     refused: list[str] = field(default_factory=list)
     """Errors of the client sessions that could not open."""
     peer_opened: bool = False
@@ -428,14 +305,18 @@ class AuthFlight:
     armed_after_peer_arm: dict[int, bool] = field(default_factory=dict)
     status_without: subprocess.CompletedProcess[str] | None = None
     status_with: subprocess.CompletedProcess[str] | None = None
-    held: dict[int, bool] = field(default_factory=dict)
-    phases: dict[int, str] = field(default_factory=dict)
+    armed_at_end: dict[int, bool] = field(default_factory=dict)
+    phases_at_end: dict[int, str] = field(default_factory=dict)
 
 
-def fly_authenticated(run_dir: Path) -> AuthFlight:
-    """The user/password flight (module docstring); the fleet is down when it returns."""
+def fly_secured(run_dir: Path) -> SecuredFlight:
+    """The secured fleet's flight (module docstring); the fleet is down (checked) when it
+    returns."""
     secrets_dir = run_dir.parent / "secrets"
     secrets_dir.mkdir(parents=True, exist_ok=True)
+    key = secrets.token_bytes(32)
+    key_file = secrets_dir / "fleet.key"
+    key_file.write_text(key.hex() + "\n")
     agent_pw, gcs_pw = secrets.token_hex(8), secrets.token_hex(8)
     users = secrets_dir / "users.txt"
     users.write_text(f"agent:{agent_pw}\ngcs:{gcs_pw}\n")
@@ -445,15 +326,25 @@ def fly_authenticated(run_dir: Path) -> AuthFlight:
     L = launch(
         SCENARIO,
         run_dir,
+        signing_key_file=key_file,
         zenoh_credentials_file=users,
         zenoh_user="agent",
         zenoh_password_file=agent_pw_file,
     )
-    f = AuthFlight(run_dir)
+    f = SecuredFlight(run_dir)
     port, fleet = L.plan.zenoh(0), L.fleet
     sessions: list[FleetSession] = []
+    mission: dict[str, Any] = {}
+    flyer: threading.Thread | None = None
     try:
         L.up()  # every agent authenticated: the launcher's router sees them healthy
+        f.sim_ready_lines = [
+            line
+            for p in L.supervisor.processes.values()
+            for line in p.ready_lines
+            if "sysid" in line
+        ]
+        # ---- Zenoh: who may open a session, who hears and commands the fleet
         for intruder in (
             ZenohSettings.loopback_client(port),
             ZenohSettings.loopback_client(port, user="gcs", password="guess"),
@@ -479,11 +370,11 @@ def fly_authenticated(run_dir: Path) -> AuthFlight:
 
             return on
 
-        for key in counts:
-            (peer if key[0] == "peer" else gcs).on(key[1], counter(key))
+        for ck in counts:
+            (peer if ck[0] == "peer" else gcs).on(ck[1], counter(ck))
         # Telemetry (with γ) flows from bring-up on, γ samples (Coord) during the mission: the
         # peer is listening from here to the end of the mission, in which the authenticated GCS
-        # receives hundreds of both.
+        # receives thousands of both.
         _wait(lambda: counts["gcs", Telemetry] >= 100, 30.0, "telemetry at the authenticated GCS")
         ids = list(L.scenario.vehicle_ids)
         f.peer_arm = peer.command([1], Command.arm(), timeout_s=2.0)[1].status
@@ -499,33 +390,119 @@ def fly_authenticated(run_dir: Path) -> AuthFlight:
         f.status_with = subprocess.run(
             _gcs_argv(*base, *creds), capture_output=True, text=True, timeout=60
         )
-        run_mission(gcs, L.scenario, view, start_lead_s=1.5, fly_for_s=3.0, land=False)
 
-        def handed_over() -> bool:
+        # ---- the authenticated GCS flies the mission; MAVLink attacks while it runs
+        def fly() -> None:
+            try:
+                mission["out"] = run_mission(
+                    gcs, L.scenario, view, start_lead_s=1.5, land=False, hold_after_s=0.0
+                )
+            except BaseException as exc:  # re-raised by the test thread
+                mission["error"] = exc
+
+        flyer = threading.Thread(target=fly, name="mission")
+        flyer.start()
+
+        def running() -> bool:
             snap = view.snapshot()
-            return all(s.telemetry.phase == AgentPhase.HANDED_OVER for s in snap.values())
+            return "error" in mission or all(
+                v in snap and snap[v].telemetry.phase == AgentPhase.RUNNING for v in ids
+            )
 
-        _wait(handed_over, 10.0, "every agent handing its vehicle over (HOLD)")
+        _wait(running, 180.0, "every agent running the mission")
+        if "error" not in mission:
+            for vid in ids:
+                f.spoofs_sent[vid] = _spoof_agent(L.plan.vehicle(vid - 1), vid)
+            for vid in ids:
+                f.probes[vid] = _probe_vehicle(L.plan.vehicle(vid - 1), vid, key)
+            snap = view.snapshot()
+            f.probes_done_mission_s = max(s.mission_time_s for s in snap.values())
+        flyer.join(120.0)
         snap = view.snapshot()
         f.received = {f"{who} {kind.__name__}": n for (who, kind), n in counts.items()}
-        f.phases = {v: AgentPhase(s.telemetry.phase).name for v, s in snap.items()}
-        f.held = {v: s.telemetry.armed for v, s in snap.items()}
+        f.phases_at_end = {v: AgentPhase(s.telemetry.phase).name for v, s in snap.items()}
+        f.armed_at_end = {v: s.telemetry.armed for v, s in snap.items()}
         view.close()
     finally:
+        if flyer is not None and flyer.is_alive():
+            flyer.join(120.0)
         for s in sessions:
             s.close()
         L.down()
         assert_all_down(L)
+    if "error" in mission:
+        raise mission["error"]
+    for vid in L.scenario.vehicle_ids:
+        s = _summary(run_dir, vid)
+        f.arrivals[vid] = s["arrival_mission_s"]
+        f.agent_mavlink[vid] = s["mavlink"]
+        f.sim_counters[vid] = _sim_counters(L, vid)
     return f
 
 
 @pytest.fixture(scope="module")
-def auth_flight(tmp_path_factory: pytest.TempPathFactory) -> AuthFlight:
-    return fly_authenticated(tmp_path_factory.mktemp("auth") / "run")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> SecuredFlight:
+    return fly_secured(tmp_path_factory.mktemp("secured") / "run")
 
 
-def test_sessions_without_credentials_cannot_open(auth_flight: AuthFlight) -> None:
-    f = auth_flight
+def test_the_signed_fleet_flies_the_paper_mission(flight: SecuredFlight) -> None:
+    f = flight
+    assert len(f.sim_ready_lines) == 5 and all("signing=on" in x for x in f.sim_ready_lines)
+    assert all(t is not None for t in f.arrivals.values()), f.arrivals
+    assert max(f.arrivals.values()) - min(f.arrivals.values()) <= 0.05, f.arrivals
+    for vid, counters in f.agent_mavlink.items():  # the agents heard only signed frames...
+        assert counters["rx_frames"] > 1000, (vid, counters)
+    for vid, counters in f.sim_counters.items():  # ...and the vehicles only signed setpoints
+        assert counters["frames_in"] > 1000 and counters["invalid_setpoint"] == 0, (vid, counters)
+
+
+def test_unsigned_and_wrongly_signed_commands_are_refused(flight: SecuredFlight) -> None:
+    f = flight
+    assert sorted(f.probes) == [1, 2, 3, 4, 5]
+    for vid, p in f.probes.items():
+        assert p.attack_frames == 12
+        # Counted live (SYS_STATUS errors_count1), exactly, and never answered...
+        assert p.rejected_after - p.rejected_before == p.attack_frames, p
+        assert p.answers_to_attackers == 0, p
+        # ...while the same request signed with the key is.
+        assert p.signed_ack == mav2.MAV_RESULT_ACCEPTED, p
+        # Not disarmed, not landing: still flying the mission.
+        assert p.armed_after and p.mode_after == "OFFBOARD", p
+        # The simulator's own counters at shutdown: the 8 unsigned frames (4 per port) and
+        # the 4 of the wrong key, nothing else.
+        c = f.sim_counters[vid]
+        assert (c["unsigned_rejected"], c["bad_signature"]) == (8, 4), (vid, c)
+
+
+def test_the_attacks_changed_nothing_in_the_flight(flight: SecuredFlight) -> None:
+    f = flight
+    for vid in f.probes:
+        path = f.run_dir / "vehicles" / str(vid) / "flight.csv"
+        with path.open() as fh:
+            header = fh.readline().strip().split(",")
+            rows = [dict(zip(header, line.strip().split(","), strict=True)) for line in fh]
+        flown = [r for r in rows if r["t_mission_s"] != "nan" and float(r["t_mission_s"]) >= 0]
+        # Until the last probe and beyond: armed, OFFBOARD, the agent never handed over.
+        assert float(flown[-1]["t_mission_s"]) > f.probes_done_mission_s
+        assert {r["armed"] for r in flown} == {"1"}, vid
+        assert {r["mode"] for r in flown} == {"OFFBOARD"}, vid
+        assert {r["phase"] for r in flown} <= {"RUNNING", "ARRIVED"}, vid
+
+
+def test_agents_refuse_a_spoofed_vehicle(flight: SecuredFlight) -> None:
+    f = flight
+    for vid, sent in f.spoofs_sent.items():
+        c = f.agent_mavlink[vid]
+        # One unsigned, one wrongly signed HEARTBEAT; the vehicle itself signs everything.
+        assert sent == 2
+        assert (c["unsigned_rejected"], c["bad_signature"]) == (1, 1), (vid, c)
+
+
+# ------------------------------------------------------------------------------ Zenoh auth
+
+
+def test_sessions_without_credentials_cannot_open(flight: SecuredFlight) -> None:
+    f = flight
     assert len(f.refused) == 3
     for text in f.refused:
         assert "cannot open the Zenoh session" in text
@@ -535,9 +512,9 @@ def test_sessions_without_credentials_cannot_open(auth_flight: AuthFlight) -> No
 
 
 def test_an_unauthenticated_peer_receives_nothing_and_commands_nothing(
-    auth_flight: AuthFlight,
+    flight: SecuredFlight,
 ) -> None:
-    f = auth_flight
+    f = flight
     assert f.peer_opened
     n = f.received
     assert n["gcs Telemetry"] >= 100 and n["gcs Coord"] >= 300, n
@@ -546,19 +523,19 @@ def test_an_unauthenticated_peer_receives_nothing_and_commands_nothing(
     assert f.armed_after_peer_arm == dict.fromkeys(range(1, 6), False)
 
 
-def test_the_authenticated_gcs_commands_the_fleet(auth_flight: AuthFlight) -> None:
-    f = auth_flight
+def test_the_authenticated_gcs_commands_the_fleet(flight: SecuredFlight) -> None:
+    f = flight
     r = f.status_with
     assert r is not None and r.returncode == 0, (r.stdout, r.stderr)
     doc = json.loads(r.stdout)
     assert sorted(v["vehicle_id"] for v in doc["vehicles"]) == [1, 2, 3, 4, 5]
     assert doc["failed"] == []
-    # It flew them: armed, started, held after 3 s of mission.
-    assert f.held == dict.fromkeys(range(1, 6), True)
-    assert set(f.phases.values()) == {"HANDED_OVER"}, f.phases
+    # It flew them: armed, took off, started, all arrived (still armed, holding at the end).
+    assert f.armed_at_end == dict.fromkeys(range(1, 6), True)
+    assert set(f.phases_at_end.values()) == {"ARRIVED"}, f.phases_at_end
     for vid in range(1, 6):
         s = _summary(f.run_dir, vid)
-        assert s["t0_utc_ns"] and s["gamma"] >= 3.0, s
+        assert s["t0_utc_ns"] and s["arrival_mission_s"] is not None, s
 
 
 # ------------------------------------------------------------------------------ loopback only

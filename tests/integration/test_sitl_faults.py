@@ -1,26 +1,25 @@
-"""Faults during flights of the paper fleet: a vehicle process killed, the GCS killed and
-restarted, the MAVLink link between one agent and its vehicle cut and restored.
+"""Faults during one flight of the paper fleet: the MAVLink link between one agent and its
+vehicle cut and restored, a vehicle process killed, the GCS killed and restarted.
 
-Two SITL flights, one after the other, serve the tests of the module (module fixtures; the
-same functions are what ``bench/bench_faults.py`` measures):
+One SITL flight serves the tests of the module (a module fixture; the same function is what
+``bench/bench_faults.py`` measures), :func:`fly_faults`:
 
-:func:`fly_vehicle_and_gcs_faults`
-    The GCS is a separate ``tcpf-gcs mission run --no-land`` process, as an operator would run
-    it (the launcher's own session is the fleet's router, not a GCS). At mission time
-    ``KILL_VEHICLE_AT_S`` (6 s) the simulator process of vehicle 4 is killed (SIGKILL); at
-    ``KILL_GCS_AT_S`` (9 s) the GCS process is killed (SIGKILL) and a new GCS, ``tcpf-gcs
-    monitor --json``, is started; once every γ but the dead vehicle's (its agent suspends
-    coordination while its link is lost) reached t_f a last ``tcpf-gcs status --json`` is
-    taken and the fleet comes down.
-:func:`fly_link_loss`
-    The test starts the five simulators itself, into the launcher's supervisor, and points the
-    agent of vehicle 2 (``FleetOptions(external=...)``) at the test's UDP relay
-    (:class:`TestRelay`) in front of its vehicle; the mission is commanded from the launcher's
-    session. At ``CUT_AT_S`` (5 s) the relay drops every datagram both ways for ``CUT_FOR_S``
-    (2 s).
+* The test starts the five simulators itself, into the launcher's supervisor, and points the
+  agent of vehicle ``RELAYED`` (2) (``FleetOptions(external=...)``) at the test's UDP relay
+  (:class:`TestRelay`) in front of its vehicle.
+* The GCS is a separate ``tcpf-gcs mission run --no-land`` process, as an operator would run
+  it (the launcher's own session is the fleet's router, not a GCS).
+* At mission time ``CUT_AT_S`` (5 s) the relay drops every datagram both ways for
+  ``CUT_FOR_S`` (2 s); at ``KILL_VEHICLE_AT_S`` (6 s) the simulator process of vehicle
+  ``DEAD_VEHICLE`` (4) is killed (SIGKILL); at ``KILL_GCS_AT_S`` (9 s) the GCS process is
+  killed (SIGKILL) and a new GCS, ``tcpf-gcs monitor --json``, is started; once every γ but
+  the dead vehicle's (its agent suspends coordination while its link is lost) reached t_f a
+  last ``tcpf-gcs status --json`` is taken and the fleet comes down.
 
-Timing is recorded (each flight's record, also written to ``faults.json`` in its run
-directory), never asserted here.
+The faults overlap on purpose (two vehicles unreachable at once from 6 s to 7 s, the GCS gone
+while the fleet is still catching up with vehicle 2): each test checks one fault's
+consequences. Timing is recorded (the flight's record, also written to ``faults.json`` in its
+run directory), never asserted here.
 """
 
 from __future__ import annotations
@@ -41,14 +40,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fleet_helpers import assert_all_down, launch
+from fleet_helpers import assert_all_down
 
 from tcpf_gcs.agent.mavlink_link import decode_px4_mode
 from tcpf_gcs.fleet.launcher import SIM_READY, FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.wire import AgentPhase, Command, LandedState
+from tcpf_gcs.wire import AgentPhase
 
 pytestmark = pytest.mark.slow
 
@@ -73,11 +72,6 @@ def _wait(cond: Any, timeout_s: float, what: str) -> None:
         if time.monotonic() > deadline:
             raise AssertionError(f"{what} did not happen within {timeout_s} s")
         time.sleep(0.02)
-
-
-def _ok(replies: dict[int, Any]) -> None:
-    bad = {v: r.message for v, r in replies.items() if not r.ok}
-    assert not bad, bad
 
 
 def _gcs_argv(*args: str) -> list[str]:
@@ -132,8 +126,9 @@ class FlightRecord:
 
 
 @dataclass
-class GcsFaultFlight(FlightRecord):
-    """The record of :func:`fly_vehicle_and_gcs_faults`."""
+class FaultFlight(FlightRecord):
+    """The record of :func:`fly_faults`: what the GCS processes said, and what the relay saw
+    of the relayed vehicle."""
 
     gcs_returncode: int | None = None
     gcs_log: str = ""
@@ -141,15 +136,12 @@ class GcsFaultFlight(FlightRecord):
     """(wall ns the line was read, document) of each refresh of the new GCS."""
     status_returncode: int | None = None
     status: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class LinkLossFlight(FlightRecord):
-    """The record of :func:`fly_link_loss` (the relay's observations of the vehicle)."""
-
     modes: list[tuple[int, str]] = field(default_factory=list)
+    """(wall ns, PX4 mode) of each HEARTBEAT of the relayed vehicle."""
     texts: list[tuple[int, str]] = field(default_factory=list)
+    """(wall ns, text) of each STATUSTEXT of the relayed vehicle."""
     set_mode_acks: list[tuple[int, int]] = field(default_factory=list)
+    """(wall ns, MAV_RESULT) of each COMMAND_ACK of DO_SET_MODE of the relayed vehicle."""
     relay_forwarded: int = 0
     relay_dropped: int = 0
 
@@ -197,79 +189,7 @@ def _read_json_lines(proc: subprocess.Popen[str], out: list[tuple[int, dict[str,
             out.append((time.time_ns(), json.loads(line)))
 
 
-# ------------------------------------------------------------------------------ flight 1
-
-
-def fly_vehicle_and_gcs_faults(run_dir: Path) -> GcsFaultFlight:
-    """The vehicle-kill and GCS-kill flight (module docstring); the fleet is down (checked)
-    when it returns."""
-    L = launch(SCENARIO, run_dir)
-    f = GcsFaultFlight(run_dir)
-    monitor: subprocess.Popen[str] | None = None
-    reader: threading.Thread | None = None
-    try:
-        L.up()
-        view = FleetView(L.session, L.clock.monotonic, run_dir / "gcs" / "events.csv")
-        offset = str(L.plan.offset)
-        gcs = L.supervisor.start(
-            GCS_NAME,
-            _gcs_argv("mission", "run", str(SCENARIO), "--port-offset", offset, "--no-land"),
-        )
-        t0 = _running_view(L, view, 180)
-        _until_mission_s(t0, KILL_VEHICLE_AT_S)
-        sim = L.supervisor.processes[f"vehicle {DEAD_VEHICLE} simulator"]
-        f.marks_ns["kill_vehicle"] = time.time_ns()
-        os.kill(sim.pid, signal.SIGKILL)
-        _wait(lambda: sim.popen.poll() is not None, 5, "simulator dead")
-
-        _until_mission_s(t0, KILL_GCS_AT_S)
-        f.marks_ns["kill_gcs"] = time.time_ns()
-        os.kill(gcs.pid, signal.SIGKILL)
-        _wait(lambda: gcs.popen.poll() is not None, 5, "GCS dead")
-        f.gcs_returncode = gcs.popen.returncode
-        f.marks_ns["monitor_start"] = time.time_ns()
-        monitor = subprocess.Popen(
-            _gcs_argv(
-                *("monitor", "--json", "--scenario", str(SCENARIO), "--port-offset", offset),
-                *("--duration-s", str(MONITOR_FOR_S), "--rate-hz", "5"),
-            ),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        reader = threading.Thread(target=_read_json_lines, args=(monitor, f.monitor))
-        reader.start()
-
-        _until_arrived(L, view, lost=(DEAD_VEHICLE,))
-        f.marks_ns["arrived"] = time.time_ns()
-        monitor.wait(30)
-        f.marks_ns["status_start"] = time.time_ns()
-        status = subprocess.run(
-            _gcs_argv("status", "--json", "--scenario", str(SCENARIO), "--port-offset", offset),
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        f.marks_ns["status_end"] = time.time_ns()
-        f.status_returncode = status.returncode
-        f.status = json.loads(status.stdout)
-        view.close()
-    finally:
-        if monitor is not None:
-            if monitor.poll() is None:
-                monitor.kill()
-            monitor.wait(10)
-        if reader is not None:
-            reader.join(5)
-        L.down()
-        assert_all_down(L)
-    f.gcs_log = L.supervisor.processes[GCS_NAME].log_path.read_text()
-    f.t0_ns = f.summary(1)["t0_utc_ns"]
-    f.write()
-    return f
-
-
-# ------------------------------------------------------------------------------ flight 2
+# ------------------------------------------------------------------------------ the flight
 
 
 class TestRelay:
@@ -369,8 +289,8 @@ def _sim_argv(L: FleetLauncher, vid: int) -> list[str]:
     ]
 
 
-def fly_link_loss(run_dir: Path) -> LinkLossFlight:
-    """The link-loss flight (module docstring); the fleet is down (checked) when it returns."""
+def fly_faults(run_dir: Path) -> FaultFlight:
+    """The faults flight (module docstring); the fleet is down (checked) when it returns."""
     plan = find_free_plan(20, start=2000 + (os.getpid() % 40) * 300, step=300)
     # The agent of the relayed vehicle listens where an instance beyond the fleet would: a
     # port find_free_plan checked free.
@@ -381,9 +301,11 @@ def fly_link_loss(run_dir: Path) -> LinkLossFlight:
     L = FleetLauncher(SCENARIO, run_dir, FleetOptions(port_offset=plan.offset, external=urls))
     assert tuple(L.scenario.vehicle_ids) == ids
     relay = TestRelay(plan.vehicle(RELAYED - 1).offboard_remote, agent_port)
-    f = LinkLossFlight(
+    f = FaultFlight(
         run_dir, modes=relay.modes, texts=relay.texts, set_mode_acks=relay.set_mode_acks
     )
+    monitor: subprocess.Popen[str] | None = None
+    reader: threading.Thread | None = None
     try:
         for vid in ids:
             L.supervisor.start(f"vehicle {vid} simulator", _sim_argv(L, vid), ready=SIM_READY)
@@ -391,59 +313,80 @@ def fly_link_loss(run_dir: Path) -> LinkLossFlight:
             sim = L.supervisor.processes[f"vehicle {vid} simulator"]
             assert sim.wait_ready(1, 30.0), sim.tail()
         L.up()
-        s = L.session
-        view = FleetView(s, L.clock.monotonic, run_dir / "gcs" / "events.csv")
-        _ok(s.command(ids, Command.arm(), timeout_s=3.0))
-        _ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
-        _wait(
-            lambda: all(
-                v in (snap := view.snapshot())
-                and snap[v].telemetry.landed_state == LandedState.IN_AIR
-                and snap[v].telemetry.position_enu_m[2] > 4.0
-                for v in ids
-            ),
-            60,
-            "takeoff",
+        view = FleetView(L.session, L.clock.monotonic, run_dir / "gcs" / "events.csv")
+        offset = str(L.plan.offset)
+        gcs = L.supervisor.start(
+            GCS_NAME,
+            _gcs_argv("mission", "run", str(SCENARIO), "--port-offset", offset, "--no-land"),
         )
-        _ok(s.command(ids, Command.prepare(), timeout_s=6.0))
-        _wait(
-            lambda: all(
-                v in (snap := view.snapshot()) and snap[v].telemetry.phase == AgentPhase.READY
-                for v in ids
-            ),
-            90,
-            "ready",
-        )
-        t0 = time.time_ns() + 1_000_000_000
-        _ok(s.command(ids, Command.start(t0), timeout_s=2.0))
+        t0 = _running_view(L, view, 180)
         _until_mission_s(t0, CUT_AT_S)
         f.marks_ns["cut"] = relay.cut()
+
+        _until_mission_s(t0, KILL_VEHICLE_AT_S)
+        sim = L.supervisor.processes[f"vehicle {DEAD_VEHICLE} simulator"]
+        f.marks_ns["kill_vehicle"] = time.time_ns()
+        os.kill(sim.pid, signal.SIGKILL)
+        _wait(lambda: sim.popen.poll() is not None, 5, "simulator dead")
+
         _until_mission_s(t0, CUT_AT_S + CUT_FOR_S)
         f.marks_ns["resume"] = relay.resume()
-        _until_arrived(L, view)
+
+        _until_mission_s(t0, KILL_GCS_AT_S)
+        f.marks_ns["kill_gcs"] = time.time_ns()
+        os.kill(gcs.pid, signal.SIGKILL)
+        _wait(lambda: gcs.popen.poll() is not None, 5, "GCS dead")
+        f.gcs_returncode = gcs.popen.returncode
+        f.marks_ns["monitor_start"] = time.time_ns()
+        monitor = subprocess.Popen(
+            _gcs_argv(
+                *("monitor", "--json", "--scenario", str(SCENARIO), "--port-offset", offset),
+                *("--duration-s", str(MONITOR_FOR_S), "--rate-hz", "5"),
+            ),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        reader = threading.Thread(target=_read_json_lines, args=(monitor, f.monitor))
+        reader.start()
+
+        _until_arrived(L, view, lost=(DEAD_VEHICLE,))
         f.marks_ns["arrived"] = time.time_ns()
+        monitor.wait(30)
+        f.marks_ns["status_start"] = time.time_ns()
+        status = subprocess.run(
+            _gcs_argv("status", "--json", "--scenario", str(SCENARIO), "--port-offset", offset),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        f.marks_ns["status_end"] = time.time_ns()
+        f.status_returncode = status.returncode
+        f.status = json.loads(status.stdout)
         view.close()
     finally:
+        if monitor is not None:
+            if monitor.poll() is None:
+                monitor.kill()
+            monitor.wait(10)
+        if reader is not None:
+            reader.join(5)
         L.down()
         relay.close()
         assert_all_down(L)
     f.relay_forwarded, f.relay_dropped = relay.forwarded, relay.dropped
+    f.gcs_log = L.supervisor.processes[GCS_NAME].log_path.read_text()
     f.t0_ns = f.summary(1)["t0_utc_ns"]
     f.write()
     return f
 
 
-# ------------------------------------------------------------------------------ fixtures
+# ------------------------------------------------------------------------------ fixture
 
 
 @pytest.fixture(scope="module")
-def gcs_flight(tmp_path_factory: pytest.TempPathFactory) -> GcsFaultFlight:
-    return fly_vehicle_and_gcs_faults(tmp_path_factory.mktemp("faults") / "run")
-
-
-@pytest.fixture(scope="module")
-def link_flight(tmp_path_factory: pytest.TempPathFactory) -> LinkLossFlight:
-    return fly_link_loss(tmp_path_factory.mktemp("link_loss") / "run")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> FaultFlight:
+    return fly_faults(tmp_path_factory.mktemp("faults") / "run")
 
 
 def _ids(f: FlightRecord) -> list[int]:
@@ -454,7 +397,7 @@ def _arrivals(f: FlightRecord, ids: list[int]) -> dict[int, float]:
     return {v: f.summary(v)["arrival_mission_s"] for v in ids}
 
 
-def _full_refreshes(f: GcsFaultFlight) -> list[dict[str, Any]]:
+def _full_refreshes(f: FaultFlight) -> list[dict[str, Any]]:
     """The new GCS's refreshes that show every vehicle with telemetry and γ."""
     ids = _ids(f)
     return [
@@ -468,8 +411,8 @@ def _full_refreshes(f: GcsFaultFlight) -> list[dict[str, Any]]:
 # ------------------------------------------------------------------------------ vehicle killed
 
 
-def test_killed_vehicle_is_reported_by_its_agent(gcs_flight: GcsFaultFlight) -> None:
-    f = gcs_flight
+def test_killed_vehicle_is_reported_by_its_agent(flight: FaultFlight) -> None:
+    f = flight
     rows = f.rows_between(DEAD_VEHICLE, f.at("kill_vehicle"))
     assert rows[0]["link_ok"] == "1"  # its agent lives on: its log goes on after the kill
     lost = [float(r["t_mission_s"]) for r in rows if r["link_ok"] == "0"]
@@ -481,8 +424,8 @@ def test_killed_vehicle_is_reported_by_its_agent(gcs_flight: GcsFaultFlight) -> 
     assert s["phase"] in ("RUNNING", "ARRIVED") and s["mavlink"]["reconnects"] == 0
 
 
-def test_the_gcs_shows_the_killed_vehicle_lost(gcs_flight: GcsFaultFlight) -> None:
-    f = gcs_flight
+def test_the_gcs_shows_the_killed_vehicle_lost(flight: FaultFlight) -> None:
+    f = flight
     # The GCS flying the mission showed it before it was killed itself: its warning from the
     # telemetry's link state, and the agent's event.
     lines = f.gcs_log.splitlines()
@@ -501,8 +444,8 @@ def test_the_gcs_shows_the_killed_vehicle_lost(gcs_flight: GcsFaultFlight) -> No
     assert final == {v: "LOST" if v == DEAD_VEHICLE else "OK" for v in _ids(f)}
 
 
-def test_the_others_keep_coordinating_and_arrive_together(gcs_flight: GcsFaultFlight) -> None:
-    f = gcs_flight
+def test_the_others_keep_coordinating_and_arrive_together(flight: FaultFlight) -> None:
+    f = flight
     others = [v for v in _ids(f) if v != DEAD_VEHICLE]
     arrivals = _arrivals(f, others)
     assert all(t is not None for t in arrivals.values()), arrivals
@@ -512,8 +455,8 @@ def test_the_others_keep_coordinating_and_arrive_together(gcs_flight: GcsFaultFl
         assert any(r["neighbours"] != "{}" for r in late)
 
 
-def test_peers_drop_the_killed_vehicle_as_stale(gcs_flight: GcsFaultFlight) -> None:
-    f = gcs_flight
+def test_peers_drop_the_killed_vehicle_as_stale(flight: FaultFlight) -> None:
+    f = flight
     listeners = [v for v in _ids(f) if str(DEAD_VEHICLE) in f.summary(v)["links"]]
     assert listeners
     for v in listeners:
@@ -525,8 +468,8 @@ def test_peers_drop_the_killed_vehicle_as_stale(gcs_flight: GcsFaultFlight) -> N
 # ------------------------------------------------------------------------------ GCS killed
 
 
-def test_the_mission_goes_on_without_its_gcs(gcs_flight: GcsFaultFlight) -> None:
-    f = gcs_flight
+def test_the_mission_goes_on_without_its_gcs(flight: FaultFlight) -> None:
+    f = flight
     assert f.gcs_returncode == -signal.SIGKILL
     assert "mission: fly" in f.gcs_log.splitlines()
     t_f = T_F_S
@@ -544,13 +487,17 @@ def test_the_mission_goes_on_without_its_gcs(gcs_flight: GcsFaultFlight) -> None
     assert f.summary(DEAD_VEHICLE)["arrival_mission_s"] is None
 
 
-def test_a_new_gcs_sees_every_vehicle_with_its_gamma(gcs_flight: GcsFaultFlight) -> None:
-    f = gcs_flight
+def test_a_new_gcs_sees_every_vehicle_with_its_gamma(flight: FaultFlight) -> None:
+    f = flight
     full = _full_refreshes(f)
     assert full, f.monitor[:2]
     first = {v["vehicle_id"]: v for v in full[0]["vehicles"]}
     assert all(v["phase"] == "RUNNING" for v in first.values())
-    assert all(v["gamma"] > KILL_GCS_AT_S for i, v in first.items() if i != DEAD_VEHICLE)
+    # What it shows is newer than anything the killed GCS could have seen.
+    for vid, v in first.items():
+        if vid != DEAD_VEHICLE:
+            at_kill = f.rows_between(vid, f.at("kill_gcs"))[0]
+            assert v["gamma"] > float(at_kill["gamma"]), (vid, v["gamma"], at_kill["gamma"])
     # The dead vehicle's γ stopped about when its link was declared lost (1 s after the kill).
     assert KILL_VEHICLE_AT_S < first[DEAD_VEHICLE]["gamma"] < KILL_GCS_AT_S
     assert f.status_returncode == 0, f.status
@@ -564,8 +511,8 @@ def test_a_new_gcs_sees_every_vehicle_with_its_gamma(gcs_flight: GcsFaultFlight)
 # ------------------------------------------------------------------------------ link loss
 
 
-def test_link_loss_the_vehicle_holds_and_the_agent_re_engages(link_flight: LinkLossFlight) -> None:
-    f = link_flight
+def test_link_loss_the_vehicle_holds_and_the_agent_re_engages(flight: FaultFlight) -> None:
+    f = flight
     cut, resume = f.marks_ns["cut"], f.marks_ns["resume"]
     assert f.relay_dropped > 0 and f.relay_forwarded > 0
     before = [m for t, m in f.modes if t < cut]
@@ -586,14 +533,14 @@ def test_link_loss_the_vehicle_holds_and_the_agent_re_engages(link_flight: LinkL
     assert f.summary(RELAYED)["mavlink"]["reconnects"] >= 1
 
 
-def test_after_a_link_loss_the_mission_goes_on(link_flight: LinkLossFlight) -> None:
-    f = link_flight
-    arrivals = _arrivals(f, _ids(f))
+def test_after_a_link_loss_the_mission_goes_on(flight: FaultFlight) -> None:
+    f = flight
+    alive = [v for v in _ids(f) if v != DEAD_VEHICLE]
+    arrivals = _arrivals(f, alive)
     assert all(t is not None for t in arrivals.values()), arrivals
-    # They still arrive together: the relayed vehicle hung back ~13 m in the failsafe hold and
-    # the fleet waited for it (the whole mission ends later, see docs/benchmarks.md).
-    assert max(arrivals.values()) - min(arrivals.values()) < 0.5, arrivals
-    for v in _ids(f):
+    # (the relayed vehicle hung back in the failsafe hold and the fleet waited for it: they
+    # arrive together, test_the_others_keep_coordinating_and_arrive_together)
+    for v in alive:
         # (the mode in the logs comes from the 1 Hz HEARTBEAT)
         rows = f.rows_between(v, f.at("resume") + 3.0)
         assert all(r["mode"] == "OFFBOARD" for r in rows), v
