@@ -125,7 +125,9 @@ def measure_link_loss(f: FaultFlight) -> dict[str, Any]:
     back = _first(rows, resume_s, lambda r: r["link_ok"] == "1")
     hold = min((t for t, text in f.texts if t >= cut and "no offboard signal" in text), default=0)
     ack = min((t for t, r in f.set_mode_acks if t >= resume and r == 0), default=0)
-    on_path = _first(rows, resume_s, lambda r: float(r["e_pf_m"]) < 1.0)
+    # Back on its path for good: the first row after which ‖e_PF‖ stays below 1 m.
+    off = [float(r["t_mission_s"]) for r in rows if not float(r["e_pf_m"]) < 1.0]
+    on_path = _first(rows, max([resume_s, *off]), lambda r: True)
 
     def accel(r: dict[str, str]) -> float:
         cols = ("sp_acc_n_m_s2", "sp_acc_e_m_s2", "sp_acc_d_m_s2")
@@ -140,6 +142,7 @@ def measure_link_loss(f: FaultFlight) -> dict[str, Any]:
         "resume_to_agent_link_ok_s": back - resume_s,
         "resume_to_offboard_accepted_s": (ack - resume) / 1e9 if ack else _NAN,
         "resume_to_on_path_1m_s": on_path - resume_s,
+        "arrival_of_relayed_s": f.summary(RELAYED)["arrival_mission_s"],
         "relayed_e_pf_max_m": e_max,
         "max_commanded_accel_m_s2": {
             v: max((accel(r) for r in f.rows(v) if r["phase"] == "RUNNING"), default=_NAN)
@@ -212,7 +215,7 @@ def print_tables(doc: dict[str, Any]) -> None:
         (k, "cut_to_vehicle_failsafe_hold_s", "link cut → vehicle's failsafe hold (AUTO.LOITER)"),
         (k, "resume_to_agent_link_ok_s", "link restored → agent's link OK"),
         (k, "resume_to_offboard_accepted_s", "link restored → OFFBOARD accepted again"),
-        (k, "resume_to_on_path_1m_s", "link restored → ‖e_PF‖ < 1 m"),
+        (k, "resume_to_on_path_1m_s", "link restored → ‖e_PF‖ < 1 m for good"),
         (k, "relayed_e_pf_max_m", "largest ‖e_PF‖ of the relayed vehicle (m)"),
         (b, "arrival_spread_s", "arrival spread under bad input"),
         (b, "arrival_mean_s", "mean arrival under bad input (the fault-free reference)"),
