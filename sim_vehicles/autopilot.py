@@ -689,7 +689,10 @@ class Autopilot:
             f0, f1, f2, f3, self._sat_pos, self._sat_neg = mix_quad_x_flat(collective, torque)
         w_max, w_idle = self._w_max, self._w_idle
         sq = math.sqrt
-        c0, c1, c2, c3 = w_max * sq(f0), w_max * sq(f1), w_max * sq(f2), w_max * sq(f3)
+        c0 = w_max * sq(f0)
+        c1 = w_max * sq(f1)
+        c2 = w_max * sq(f2)
+        c3 = w_max * sq(f3)
         self.rotor_commands_rad_s = cmd = (
             w_idle if w_idle > c0 else c0,  # max(c, w_idle)
             w_idle if w_idle > c1 else c1,

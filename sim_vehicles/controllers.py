@@ -321,9 +321,15 @@ def attitude_rate_setpoint(q: Quat, q_sp: Quat, yawspeed_ff: float, g: AttitudeG
     if n < 1e-6:
         rw, rx, ry, rz = quat_from_two_vectors((e0, e1, e2), (d0, d1, d2))
     else:
-        rw, rx, ry, rz = rw / n, rx / n, ry / n, rz / n
+        rw = rw / n
+        rx = rx / n
+        ry = ry / n
+        rz = rz / n
     if abs(rx) > 1.0 - 1e-5 or abs(ry) > 1.0 - 1e-5:
-        aw, ax, ay, az = dw, dx, dy, dz
+        aw = dw
+        ax = dx
+        ay = dy
+        az = dz
     else:
         # qd_red = r ⊗ q
         aw = rw * w - rx * x - ry * y - rz * z
@@ -335,8 +341,10 @@ def attitude_rate_setpoint(q: Quat, q_sp: Quat, yawspeed_ff: float, g: AttitudeG
     mz = aw * dz - ax * dy + ay * dx - az * dw
     if mw < 0.0:
         mw, mz = -mw, -mz
-    mw = max(-1.0, min(1.0, mw))
-    mz = max(-1.0, min(1.0, mz))
+    mw = mw if mw < 1.0 else 1.0  # max(-1, min(1, ·)), as the builtins pick
+    mw = mw if mw > -1.0 else -1.0
+    mz = mz if mz < 1.0 else 1.0
+    mz = mz if mz > -1.0 else -1.0
     yw = g.yaw_weight
     cw, cz = math.cos(yw * math.acos(mw)), math.sin(yw * math.asin(mz))
     # qd = qd_red ⊗ (cw, 0, 0, cz)

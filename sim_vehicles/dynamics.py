@@ -327,13 +327,28 @@ def step_flat(
     a3 = a2 - a2 * a2
     a4 = 2.0 * (a2 - a3 * a2)
     af = h6 * it * (6.0 - 2.0 * a2 - 2.0 * a3 - a4)
-    e1, e2, e3, e4 = u1 - o10, u2 - o20, u3 - o30, u4 - o40
+    e1 = u1 - o10
+    e2 = u2 - o20
+    e3 = u3 - o30
+    e4 = u4 - o40
     so0 = o10 + o20 + o30 + o40
     se = e1 + e2 + e3 + e4
 
     # Stage 1.
-    vn, ve, vd, qw, qx, qy, qz, p, q, r = vn0, ve0, vd0, qw0, qx0, qy0, qz0, p0, q0, r0
-    s1, s2, s3, s4 = o10 * o10, o20 * o20, o30 * o30, o40 * o40
+    vn = vn0
+    ve = ve0
+    vd = vd0
+    qw = qw0
+    qx = qx0
+    qy = qy0
+    qz = qz0
+    p = p0
+    q = q0
+    r = r0
+    s1 = o10 * o10
+    s2 = o20 * o20
+    s3 = o30 * o30
+    s4 = o40 * o40
     x2, y2, z2 = qx + qx, qy + qy, qz + qz
     xx, yy, zz = qx * x2, qy * y2, qz * z2
     xy, xz, yz = qx * y2, qx * z2, qy * z2
@@ -358,11 +373,20 @@ def step_flat(
     dqy1 = 0.5 * (qw * q - qx * r + qz * p)
     dqz1 = 0.5 * (qw * r + qx * q - qy * p)
     vn, ve, vd = vn0 + h2 * dvn1, ve0 + h2 * dve1, vd0 + h2 * dvd1
-    qw, qx, qy, qz = qw0 + h2 * dqw1, qx0 + h2 * dqx1, qy0 + h2 * dqy1, qz0 + h2 * dqz1
+    qw = qw0 + h2 * dqw1
+    qx = qx0 + h2 * dqx1
+    qy = qy0 + h2 * dqy1
+    qz = qz0 + h2 * dqz1
     p, q, r = p0 + h2 * dp1, q0 + h2 * dq1, r0 + h2 * dr1
     # Stage 2.
-    o1, o2, o3, o4 = o10 + a2 * e1, o20 + a2 * e2, o30 + a2 * e3, o40 + a2 * e4
-    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    o1 = o10 + a2 * e1
+    o2 = o20 + a2 * e2
+    o3 = o30 + a2 * e3
+    o4 = o40 + a2 * e4
+    s1 = o1 * o1
+    s2 = o2 * o2
+    s3 = o3 * o3
+    s4 = o4 * o4
     x2, y2, z2 = qx + qx, qy + qy, qz + qz
     xx, yy, zz = qx * x2, qy * y2, qz * z2
     xy, xz, yz = qx * y2, qx * z2, qy * z2
@@ -388,11 +412,20 @@ def step_flat(
     dqz2 = 0.5 * (qw * r + qx * q - qy * p)
     vn2, ve2, vd2 = vn, ve, vd
     vn, ve, vd = vn0 + h2 * dvn2, ve0 + h2 * dve2, vd0 + h2 * dvd2
-    qw, qx, qy, qz = qw0 + h2 * dqw2, qx0 + h2 * dqx2, qy0 + h2 * dqy2, qz0 + h2 * dqz2
+    qw = qw0 + h2 * dqw2
+    qx = qx0 + h2 * dqx2
+    qy = qy0 + h2 * dqy2
+    qz = qz0 + h2 * dqz2
     p, q, r = p0 + h2 * dp2, q0 + h2 * dq2, r0 + h2 * dr2
     # Stage 3.
-    o1, o2, o3, o4 = o10 + a3 * e1, o20 + a3 * e2, o30 + a3 * e3, o40 + a3 * e4
-    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    o1 = o10 + a3 * e1
+    o2 = o20 + a3 * e2
+    o3 = o30 + a3 * e3
+    o4 = o40 + a3 * e4
+    s1 = o1 * o1
+    s2 = o2 * o2
+    s3 = o3 * o3
+    s4 = o4 * o4
     x2, y2, z2 = qx + qx, qy + qy, qz + qz
     xx, yy, zz = qx * x2, qy * y2, qz * z2
     xy, xz, yz = qx * y2, qx * z2, qy * z2
@@ -418,11 +451,20 @@ def step_flat(
     dqz3 = 0.5 * (qw * r + qx * q - qy * p)
     vn3, ve3, vd3 = vn, ve, vd
     vn, ve, vd = vn0 + h * dvn3, ve0 + h * dve3, vd0 + h * dvd3
-    qw, qx, qy, qz = qw0 + h * dqw3, qx0 + h * dqx3, qy0 + h * dqy3, qz0 + h * dqz3
+    qw = qw0 + h * dqw3
+    qx = qx0 + h * dqx3
+    qy = qy0 + h * dqy3
+    qz = qz0 + h * dqz3
     p, q, r = p0 + h * dp3, q0 + h * dq3, r0 + h * dr3
     # Stage 4.
-    o1, o2, o3, o4 = o10 + a4 * e1, o20 + a4 * e2, o30 + a4 * e3, o40 + a4 * e4
-    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    o1 = o10 + a4 * e1
+    o2 = o20 + a4 * e2
+    o3 = o30 + a4 * e3
+    o4 = o40 + a4 * e4
+    s1 = o1 * o1
+    s2 = o2 * o2
+    s3 = o3 * o3
+    s4 = o4 * o4
     x2, y2, z2 = qx + qx, qy + qy, qz + qz
     xx, yy, zz = qx * x2, qy * y2, qz * z2
     xy, xz, yz = qx * y2, qx * z2, qy * z2
@@ -452,12 +494,18 @@ def step_flat(
     qy = qy0 + h6 * (dqy1 + 2.0 * (dqy2 + dqy3) + dqy4)
     qz = qz0 + h6 * (dqz1 + 2.0 * (dqz2 + dqz3) + dqz4)
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+    qw = qw / n
+    qx = qx / n
+    qy = qy / n
+    qz = qz / n
     # Position: its stage derivatives are the stage velocities (stage 1: v0, stage 4: vn).
     pn = pn0 + h6 * (vn0 + 2.0 * (vn2 + vn3) + vn)
     pe = pe0 + h6 * (ve0 + 2.0 * (ve2 + ve3) + ve)
     pd = pd0 + h6 * (vd0 + 2.0 * (vd2 + vd3) + vd)
-    o1, o2, o3, o4 = o10 + af * e1, o20 + af * e2, o30 + af * e3, o40 + af * e4
+    o1 = o10 + af * e1
+    o2 = o20 + af * e2
+    o3 = o30 + af * e3
+    o4 = o40 + af * e4
     if pd > 0.0:
         # Below the ground: put the vehicle back on it, at rest and level, keeping heading.
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
