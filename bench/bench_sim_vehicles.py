@@ -8,13 +8,16 @@ Run: ``.venv/bin/python -m bench.bench_sim_vehicles``. Writes ``out/bench/sim_ve
    counts interpreter start-up, is reported beside it).
 2. **20 co-hosted vehicles** in one process, all taken off and hovering, once with the
    batched rigid-body stepper and once with the scalar one: real-time factor, missed
-   physics deadlines, step-time p50/p99 (all 20 vehicles), CPU — from the process's own
-   loop statistics.
+   physics deadlines and their causes (late wake-up, preemption, the process's own CPU
+   overrun), step-time p50/p99 (all 20 vehicles), CPU — from the process's own loop
+   statistics (``--only-cohosted``: the scalar PX4-rates run alone, ``--repeat`` times).
 3. **Hover hold error** without wind after a real takeoff (and, for information, in a
    5 m/s wind with 1 m/s Dryden turbulence), in simulation.
-4. **Costs** measured in this process: one RK4 step (scalar) against the batched stepper per
-   vehicle at N = 1, 5, 20 (ratio against the scalar baseline), a full SimVehicle step, and
-   the telemetry cost per MAVLink message.
+4. **Costs** measured in this process (CPU time of the thread, best of 7): one RK4 step
+   (scalar) against the batched stepper per vehicle at N = 1, 5, 20 (ratio against the scalar
+   baseline), a full SimVehicle step and the same step of the pre-optimisation implementation
+   kept by the tests (``tests/sim_vehicles/sim_reference``), and the telemetry cost per
+   MAVLink message.
 
 Every vehicle the benchmark starts is stopped and reaped; sockets bind 127.0.0.1 only.
 """
@@ -326,6 +329,11 @@ def main() -> None:
     ap.add_argument(
         "--only-one-vehicle", action="store_true", help="measure the one-vehicle CPU only"
     )
+    ap.add_argument(
+        "--only-cohosted",
+        action="store_true",
+        help="the co-hosted runs only (scalar stepper, PX4 SITL GCS rates), --repeat times",
+    )
     ap.add_argument("--repeat", type=int, default=3, help="one-vehicle windows (median kept)")
     ap.add_argument(
         "--quiet-load",
@@ -336,6 +344,29 @@ def main() -> None:
     ap.add_argument("--quiet-timeout", type=float, default=600.0, help="bound of that wait, s")
     args = ap.parse_args()
     quiet = (args.quiet_load, args.quiet_timeout)
+    if args.only_cohosted:
+        runs = []
+        for _ in range(args.repeat):
+            c = bench_cohosted(args.count, "scalar", "sitl", args.window, quiet)
+            runs.append(c)
+            lp = c["loop"]
+            print(
+                f"{args.count} co-hosted (scalar, sitl): rtf {lp['real_time_factor']:.4f}, "
+                f"late {lp['missed_deadlines']} / {lp['steps'] // lp['steps_per_tick']} "
+                f"(wake-up {lp['late_wakeups']}, preemption {lp['late_after_preemption']}, "
+                f"overrun {lp['late_after_overrun']}), CPU overruns {lp['cpu_overruns']}, "
+                f"preempted {lp['preempted_ticks']}, step p50/p99 "
+                f"{1e3 * lp['step_time_p50_s']:.2f}/{1e3 * lp['step_time_p99_s']:.2f} ms, "
+                f"lateness p99/max {1e3 * lp['start_lateness_p99_s']:.1f}/"
+                f"{1e3 * lp['start_lateness_max_s']:.1f} ms, CPU "
+                f"{100 * c['cpu_fraction_of_core']:.1f} %, load {c['load_avg_1m_before']:.2f}/"
+                f"{c['load_avg_1m']:.2f}, invol. switches {lp['involuntary_switches']}"
+            )
+        path = OUT.with_name("sim_vehicles_cohosted.json")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(runs, indent=2), encoding="utf-8")
+        print(f"wrote {path}")
+        return
     if args.only_one_vehicle:
         for _ in range(3):
             one = bench_one_vehicle(args.window, quiet)
