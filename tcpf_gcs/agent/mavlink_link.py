@@ -115,6 +115,12 @@ Params7 = tuple[float, float, float, float, float, float, float]
 _NAN = math.nan
 _CLOCK_DRIFT = 200e-6
 """Largest rate at which the vehicle clock may run slower than the link clock (200 ppm)."""
+_CLOCK_STEP_S = 0.1
+"""Samples lagging the tracked vehicle clock by more than this may mean it stepped back."""
+_CLOCK_STEP_AFTER_S = 1.0
+"""... once every sample has lagged so for this long while the vehicle clock kept pace."""
+_CLOCK_STEP_PACE = 0.99
+"""Kept pace: the vehicle clock advanced at least this fraction of the link clock's time."""
 _SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
 _NEW_STREAM_TOLERANCE = 6_000_000  # 60 s in 10 µs units (pymavlink's and the spec's choice)
@@ -600,6 +606,9 @@ class MavlinkCounters:
     """Times telemetry resumed after ``link_timeout_s`` of silence."""
     reboots: int = 0
     """Vehicle reboots detected (``time_boot_ms`` went backwards)."""
+    clock_steps: int = 0
+    """Steps back of the vehicle clock against ours followed (a simulator that lost real time:
+    every position would otherwise read as stale from then on)."""
     callback_errors: int = 0
     """Exceptions raised by :meth:`MavlinkLink.on_frame` callbacks (logged, survived)."""
     tlog_errors: int = 0
@@ -779,6 +788,9 @@ class MavlinkLink(VehicleLink):
         self._position_time_s = _NAN
         self._boot_offset_s = math.inf  # min over samples of (receive time − time_boot)
         self._boot_offset_at_s = -math.inf  # link time of the estimate
+        # Samples lagging the estimate by > _CLOCK_STEP_S since (link time, time_boot, least
+        # offset among them); None while samples are on time.
+        self._lagging: tuple[float, float, float] | None = None
         self._velocity: Vec3 = (0.0, 0.0, 0.0)
         self._q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self._have_quaternion = False
@@ -1328,11 +1340,39 @@ class MavlinkLink(VehicleLink):
         # estimate creeps up at _CLOCK_DRIFT so that it follows a vehicle clock slower than
         # ours (crystals differ by tens of ppm: without it positions would read as stale
         # after an hour or two); each sample pulls it down to its own offset.
+        #
+        # A vehicle clock that steps back against ours and then keeps pace (a simulator that
+        # lost real time under load: PX4 SITL without lockstep, tcpf-sim-vehicle's resyncs)
+        # would make every later position read as late by the step, for good: after
+        # _CLOCK_STEP_AFTER_S of samples that all lag by more than _CLOCK_STEP_S while the
+        # vehicle clock advanced at our rate, the estimate moves to their least offset. A
+        # backlog that grows (time_boot falling behind our clock) is not followed.
         boot_s = msg.time_boot_ms / 1000.0
+        offset = now_s - boot_s
         crept = self._boot_offset_s
         if crept < math.inf:
             crept += _CLOCK_DRIFT * max(0.0, now_s - self._boot_offset_at_s)
-        self._boot_offset_s = min(crept, now_s - boot_s)
+        lagging = self._lagging
+        if offset - crept <= _CLOCK_STEP_S:
+            self._lagging = None
+        elif lagging is None:
+            self._lagging = (now_s, boot_s, offset)
+        else:
+            since, boot0, least = lagging
+            least = min(least, offset)
+            elapsed = now_s - since
+            if elapsed >= _CLOCK_STEP_AFTER_S and boot_s - boot0 >= _CLOCK_STEP_PACE * elapsed:
+                log.warning(
+                    "vehicle %d: its clock fell %.2f s behind ours: followed",
+                    self.vehicle_id,
+                    least - crept,
+                )
+                self._c.clock_steps += 1
+                crept = least
+                self._lagging = None
+            else:
+                self._lagging = (since, boot0, least)
+        self._boot_offset_s = min(crept, offset)
         self._boot_offset_at_s = now_s
         self._position_time_s = boot_s + self._boot_offset_s
 
@@ -1462,6 +1502,7 @@ class MavlinkLink(VehicleLink):
             self._param_wanted = now_s
         if reboot:
             self._boot_offset_s = math.inf
+            self._lagging = None
 
     def _service_wants(self, now_s: float) -> None:
         if not self.identified:

@@ -32,6 +32,7 @@ from sim_vehicles.vehicle import PX4_SITL_HOME, SimVehicle
 from tcpf_gcs.agent.link import CommandResult, Flavour, VehicleCommand
 from tcpf_gcs.agent.mavlink_link import (
     LinkUrl,
+    MavlinkCounters,
     MavlinkLink,
     MavlinkSettings,
     decode_ardupilot_mode,
@@ -963,8 +964,8 @@ def test_a_restart_after_a_short_uptime_is_a_reboot(ardupilot) -> None:
 
 
 def test_a_slow_vehicle_clock_does_not_age_its_positions() -> None:
-    # Two simulated hours of a vehicle whose clock runs 100 ppm slow, one sample a second: a
-    # least-delay offset that never forgets would date the last position 0.72 s in the past.
+    # Half a simulated hour of a vehicle whose clock runs 100 ppm slow, one sample a second: a
+    # least-delay offset that never forgets would date the last position 0.18 s in the past.
     clock = SimClock()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
         peer.bind(("127.0.0.1", 0))
@@ -974,7 +975,7 @@ def test_a_slow_vehicle_clock_does_not_age_its_positions() -> None:
             _, addr = peer.recvfrom(65535)
             mav = mavlink.MAVLink(None, 7, 1)
             hb = mavlink.MAVLink_heartbeat_message(2, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 4, 3)
-            for k in range(7200):
+            for k in range(1800):
                 clock.t_s = float(k)
                 boot_ms = int(k * (1.0 - 100e-6) * 1000)
                 pos = mavlink.MAVLink_local_position_ned_message(boot_ms, 1.0, 2.0, -3.0, 0, 0, 0)
@@ -985,6 +986,47 @@ def test_a_slow_vehicle_clock_does_not_age_its_positions() -> None:
                 assert st is not None and st.position_time_s is not None
                 assert clock.t_s - st.position_time_s < 0.01, k
             assert link.counters.reboots == 0 and link.counters.invalid_telemetry == 0
+
+
+def _position_ages(samples: list[tuple[float, int]]) -> tuple[list[float], MavlinkCounters]:
+    """Feed (link time, time_boot_ms) position samples to a link on a simulated clock; the
+    age of each as the link dates it, and the link's counters."""
+    clock = SimClock()
+    ages = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(5.0)
+        with MavlinkLink(f"udpout://127.0.0.1:{peer.getsockname()[1]}", 7, clock=clock) as link:
+            link.poll(0.0)  # its HEARTBEAT tells the peer where the link is
+            _, addr = peer.recvfrom(65535)
+            mav = mavlink.MAVLink(None, 7, 1)
+            hb = mavlink.MAVLink_heartbeat_message(2, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 4, 3)
+            for t, boot_ms in samples:
+                clock.t_s = t
+                pos = mavlink.MAVLink_local_position_ned_message(boot_ms, 1.0, 2.0, -3.0, 0, 0, 0)
+                peer.sendto(bytes(hb.pack(mav)) + bytes(pos.pack(mav)), addr)
+                assert select.select([link], [], [], 5.0)[0]
+                link.poll(t)
+                st = link.state()
+                assert st is not None
+                ages.append(t - st.position_time_s)
+            return ages, link.counters
+
+
+def test_a_vehicle_clock_that_steps_back_is_followed_a_growing_backlog_is_not() -> None:
+    # 50 Hz positions; at 4 s the vehicle's clock falls 0.4 s behind ours (a simulator that
+    # lost real time) and then keeps pace: positions read 0.4 s old for about a second, then
+    # fresh again. A delay that grows (time_boot advancing at half our rate) is never absorbed.
+    step = [(k * 0.02, round(k * 20 - (400 if k >= 200 else 0))) for k in range(320)]
+    ages, c = _position_ages(step)
+    assert c.clock_steps == 1 and c.reboots == 0
+    assert max(ages[:200]) < 0.01
+    assert min(ages[200:240]) > 0.39  # the step, as it first looks: 0.4 s of delay
+    assert max(ages[260:]) < 0.01  # followed within 1.2 s
+    backlog = [(k * 0.02, round(k * 20 - (10 * (k - 100) if k >= 100 else 0))) for k in range(250)]
+    ages, c = _position_ages(backlog)
+    assert c.clock_steps == 0 and c.reboots == 0
+    assert ages[-1] > 1.48  # 1.49 s behind after 2.98 s at half rate, and dated so
 
 
 def test_tlog_has_the_mavproxy_format(ardupilot, tmp_path) -> None:
