@@ -332,8 +332,15 @@ def main() -> None:
         sizes = [5] if args.quick else [5, 10, 20]
         for n in sizes:
             for cohost in (False, True):
-                part(f"sitl n={n} {'cohosted' if cohost else 'process per agent'}")
-                runs.append(fleet_run(n, cohost, args.fly_s, out / "agent_runs"))
+                name = f"sitl n={n} {'cohosted' if cohost else 'process per agent'}"
+                part(name)
+                try:
+                    runs.append(fleet_run(n, cohost, args.fly_s, out / "agent_runs"))
+                except Exception as exc:  # a fleet that did not fly: recorded, the rest goes on
+                    agents = "cohosted" if cohost else "process per agent"
+                    runs.append({"n": n, "agents": agents, "error": f"{type(exc).__name__}: {exc}"})
+                    print(f"{name}: failed: {exc}", flush=True)
+                _write(out, host, load.samples, waits, baseline, lockstep, runs)
     loads = load.summary()
 
     print(
@@ -377,6 +384,9 @@ def main() -> None:
             f"{'bring-up':>8}"
         )
     for r in runs:
+        if "error" in r:
+            print(f"{r['n']:>3} {r['agents']:<18} did not fly: {r['error']}")
+            continue
         ratio = r["latency_p99_ms"] / baseline["raw_one_way_p99_ms"]
         loaded = r["raw_during_flight"]
         print(
@@ -387,19 +397,21 @@ def main() -> None:
             f"p50 {loaded.get('one_way_p50_ms', math.nan):.3f} "
             f"p99 {loaded.get('one_way_p99_ms', math.nan):.3f} ms"
         )
-    (out / "agent.json").write_text(
-        json.dumps(
-            {
-                "machine": host,
-                "load_average": loads,
-                "quiet_waits": waits,
-                "baseline": baseline,
-                "lockstep": lockstep,
-                "runs": runs,
-            },
-            indent=2,
-        )
-    )
+    _write(out, host, loads, waits, baseline, lockstep, runs)
+
+
+def _write(out: Path, host: object, loads: object, waits: object, *parts: object) -> None:
+    """``out/agent.json`` (rewritten after every fleet run: a later failure loses nothing)."""
+    baseline, lockstep, runs = parts
+    doc = {
+        "machine": host,
+        "load_average": loads,
+        "quiet_waits": waits,
+        "baseline": baseline,
+        "lockstep": lockstep,
+        "runs": runs,
+    }
+    (out / "agent.json").write_text(json.dumps(doc, indent=2))
 
 
 if __name__ == "__main__":
