@@ -1,9 +1,28 @@
-"""Shared test configuration: tests run from the repository root."""
+"""Shared test configuration: tests run from the repository root; the long SITL flights run
+one after the other.
+
+``make test`` runs the suite on two pytest-xdist workers (``-n 2 --dist loadgroup``). Every
+test of a module that holds a ``slow`` test (the SITL flights of whole fleets in real time,
+the scale runs) is put in one xdist group, ``fleets``: those modules run on one worker, one
+flight at a time, as they would alone, while the other worker takes the rest of the suite.
+Keeping a module together also keeps its module-scoped fleet a single fleet.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 os.chdir(ROOT)
+
+FLEETS_GROUP = "fleets"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    slow_modules = {item.module for item in items if item.get_closest_marker("slow")}
+    for item in items:
+        if item.module in slow_modules:
+            item.add_marker(pytest.mark.xdist_group(FLEETS_GROUP))
