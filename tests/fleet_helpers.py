@@ -6,10 +6,30 @@ Importable from any test module as ``import fleet_helpers`` (``tests/`` is on ``
 from __future__ import annotations
 
 import random
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.ports import check_free, find_free_plan
+
+
+def wait_until(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
+    """Poll ``cond`` until it returns something truthy (returned), or fail the test after
+    ``timeout_s`` naming ``what`` did not happen."""
+    deadline = time.monotonic() + timeout_s
+    while not (value := cond()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} did not happen within {timeout_s} s")
+        time.sleep(poll_s)
+    return value
+
+
+def assert_replies_ok(replies: Mapping[int, Any]) -> None:
+    """Every vehicle's reply to a fleet command succeeded (else: which ones, and why)."""
+    bad = {v: r.message for v, r in replies.items() if not r.ok}
+    assert not bad, bad
 
 
 def launch(scenario: Path, run_dir: Path, **options: object) -> FleetLauncher:

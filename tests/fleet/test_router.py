@@ -9,11 +9,11 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from fleet_helpers import wait_until
 from proc_sockets import tcp_listening
 
 from tcpf_gcs.ports import find_free_plan
@@ -30,14 +30,6 @@ def _router(*args: str) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
     )
-
-
-def _wait(cond, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.01)
 
 
 @pytest.fixture
@@ -81,7 +73,7 @@ def test_sessions_on_the_router_exchange_gamma(router, port: int) -> None:
             agent.publish(2, Coord(float(k), 1.0))
             return len(got) >= 5
 
-        _wait(sent_and_seen, 10.0, "γ of vehicle 2 through the router")
+        wait_until(sent_and_seen, 10.0, "γ of vehicle 2 through the router")
         assert got == sorted(got)
     # It listens where it was told, nowhere else.
     assert tcp_listening(router.pid) == {("127.0.0.1", port)}

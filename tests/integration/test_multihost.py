@@ -41,12 +41,12 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
+from fleet_helpers import wait_until
 from netns import NamespacesUnavailable, VirtualNetwork
 from proc_sockets import TCP_ESTABLISHED, TCP_LISTEN, inet_sockets
 
@@ -69,14 +69,6 @@ CUT_AT_S, CUT_FOR_S = 5.0, 2.5
 STALE_TIMEOUT_S = 0.5
 """The agents' ``stale_timeout_s`` (their default)."""
 SPREAD_BOUND_S = 0.05
-
-
-def _wait(cond: Callable[[], Any], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout_s} s")
-        time.sleep(0.02)
 
 
 @dataclass
@@ -246,7 +238,7 @@ def fly_multihost(run_dir: Path, *, cut: bool = True) -> MultihostFlight:
                     for v in ids
                 )
 
-            _wait(healthy, 60.0, "every vehicle healthy over the bridge")
+            wait_until(healthy, 60.0, "every vehicle healthy over the bridge")
             for vid in ids:
                 pid = sup.processes[f"vehicle {vid} agent"].pid
                 f.agent_connections[vid] = [

@@ -48,7 +48,7 @@ from typing import Any
 os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing (DESIGN §5)
 
 import pytest
-from fleet_helpers import assert_all_down, launch
+from fleet_helpers import assert_all_down, launch, wait_until
 from proc_sockets import TCP_LISTEN, InetSocket, inet_sockets
 from pymavlink.dialects.v20 import common as mav2
 
@@ -69,16 +69,6 @@ ATTACKER_SYSID, OPERATOR_SYSID = 245, 246
 PX4_POSCTL = 3 << 16
 PX4_AUTO_LAND = (4 << 16) | (6 << 24)
 _SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 µs from 2015-01-01
-
-
-def _wait(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
-    """Poll ``cond`` until it returns something truthy (returned) or fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not (value := cond()):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout_s} s")
-        time.sleep(poll_s)
-    return value
 
 
 def _gcs_argv(*args: str) -> list[str]:
@@ -197,7 +187,7 @@ class _Operator:
         def found() -> Any:
             return next((m for m in self.poll() if pred(m)), None)
 
-        return _wait(found, timeout_s, f"vehicle {self.vid}: {what}")
+        return wait_until(found, timeout_s, f"vehicle {self.vid}: {what}")
 
     def close(self) -> None:
         self.sock.close()
@@ -375,11 +365,13 @@ def fly_secured(run_dir: Path) -> SecuredFlight:
         # Telemetry (with γ) flows from bring-up on, γ samples (Coord) during the mission: the
         # peer is listening from here to the end of the mission, in which the authenticated GCS
         # receives thousands of both.
-        _wait(lambda: counts["gcs", Telemetry] >= 100, 30.0, "telemetry at the authenticated GCS")
+        wait_until(
+            lambda: counts["gcs", Telemetry] >= 100, 30.0, "telemetry at the authenticated GCS"
+        )
         ids = list(L.scenario.vehicle_ids)
         f.peer_arm = peer.command([1], Command.arm(), timeout_s=2.0)[1].status
         view = FleetView(gcs, time.monotonic, run_dir / "gcs" / "events.csv")
-        _wait(lambda: len(view.snapshot()) == len(ids), 10.0, "telemetry of every vehicle")
+        wait_until(lambda: len(view.snapshot()) == len(ids), 10.0, "telemetry of every vehicle")
         f.armed_after_peer_arm = {v: s.telemetry.armed for v, s in view.snapshot().items()}
         offset = str(L.plan.offset)
         base = ("status", "--json", "--scenario", str(SCENARIO), "--port-offset", offset)
@@ -409,7 +401,7 @@ def fly_secured(run_dir: Path) -> SecuredFlight:
                 v in snap and snap[v].telemetry.phase == AgentPhase.RUNNING for v in ids
             )
 
-        _wait(running, 180.0, "every agent running the mission")
+        wait_until(running, 180.0, "every agent running the mission")
         if "error" not in mission:
             for vid in ids:
                 f.spoofs_sent[vid] = _spoof_agent(L.plan.vehicle(vid - 1), vid)

@@ -37,7 +37,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from fleet_helpers import assert_all_down, launch
+from fleet_helpers import assert_all_down, assert_replies_ok, launch, wait_until
 from pymavlink.dialects.v20 import common as mav2
 
 from tcpf_gcs.fleet.launcher import FleetLauncher
@@ -76,19 +76,6 @@ MAVLINK_DATAGRAMS = 300
 SEED = 7
 
 MAV_CMD_NAV_LAND = 21
-
-
-def _wait(cond: Any, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout_s} s")
-        time.sleep(0.02)
-
-
-def _ok(replies: dict[int, Any]) -> None:
-    bad = {v: r.message for v, r in replies.items() if not r.ok}
-    assert not bad, bad
 
 
 # ------------------------------------------------------------------------------ what is sent
@@ -225,7 +212,7 @@ def _forge_zenoh(L: FleetLauncher, raw: zenoh.Session, f: BadInputFlight, rng: r
     real: list[bytes] = []
     sub = raw.declare_subscriber(key, lambda s: real.append(s.payload.to_bytes()))
     try:
-        _wait(lambda: len(real) >= 30, 10, f"30 genuine samples of vehicle {SOURCE}")
+        wait_until(lambda: len(real) >= 30, 10, f"30 genuine samples of vehicle {SOURCE}")
     finally:
         sub.undeclare()
     block = zenoh.CongestionControl.BLOCK
@@ -277,9 +264,9 @@ def fly_bad_input(run_dir: Path) -> BadInputFlight:
         L.up()
         s, ids = L.session, list(L.scenario.vehicle_ids)
         view = FleetView(s, L.clock.monotonic, run_dir / "gcs" / "events.csv")
-        _ok(s.command(ids, Command.arm(), timeout_s=3.0))
-        _ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
-        _wait(
+        assert_replies_ok(s.command(ids, Command.arm(), timeout_s=3.0))
+        assert_replies_ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
+        wait_until(
             lambda: all(
                 v in (snap := view.snapshot())
                 and snap[v].telemetry.landed_state == LandedState.IN_AIR
@@ -289,8 +276,8 @@ def fly_bad_input(run_dir: Path) -> BadInputFlight:
             60,
             "takeoff",
         )
-        _ok(s.command(ids, Command.prepare(), timeout_s=6.0))
-        _wait(
+        assert_replies_ok(s.command(ids, Command.prepare(), timeout_s=6.0))
+        wait_until(
             lambda: all(
                 v in (snap := view.snapshot()) and snap[v].telemetry.phase == AgentPhase.READY
                 for v in ids
@@ -299,10 +286,10 @@ def fly_bad_input(run_dir: Path) -> BadInputFlight:
             "ready",
         )
         t0 = time.time_ns() + 1_000_000_000
-        _ok(s.command(ids, Command.start(t0), timeout_s=2.0))
+        assert_replies_ok(s.command(ids, Command.start(t0), timeout_s=2.0))
 
         def until(mission_s: float) -> None:
-            _wait(lambda: time.time_ns() >= t0 + mission_s * 1e9, 30, f"t = {mission_s} s")
+            wait_until(lambda: time.time_ns() >= t0 + mission_s * 1e9, 30, f"t = {mission_s} s")
 
         raw = zenoh.open(ZenohSettings.loopback_client(L.plan.zenoh(0)).zenoh_config())
         until(ZENOH_AT_S)
@@ -331,7 +318,7 @@ def fly_bad_input(run_dir: Path) -> BadInputFlight:
             time.sleep(0.01)  # pacing: ~100 datagrams/s per port for ~3 s
         f.marks_ns["mavlink_end"] = time.time_ns()
 
-        _wait(
+        wait_until(
             lambda: all(
                 v in (snap := view.snapshot()) and snap[v].telemetry.gamma >= T_F_S for v in ids
             ),

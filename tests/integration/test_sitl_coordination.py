@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fleet_helpers import assert_all_down, launch
+from fleet_helpers import assert_all_down, assert_replies_ok, launch, wait_until
 from px4_reference import PX4_OFFBOARD_MESSAGES
 
 from tcpf_gcs.gcs.fleet_view import FleetView
@@ -30,19 +30,6 @@ PACE_AT_S, PACE_RATE = 5.0, 0.8
 KILL_AT_S = 7.0
 END_AT_S = 11.0
 DEAD = 5
-
-
-def _wait(cond, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout_s} s")
-        time.sleep(0.02)
-
-
-def _ok(replies) -> None:
-    bad = {v: r.message for v, r in replies.items() if not r.ok}
-    assert not bad, bad
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +45,9 @@ def flight(tmp_path_factory: pytest.TempPathFactory):
             snap = view.snapshot()
             return all(v in snap and pred(snap[v]) for v in ids)
 
-        _ok(s.command(ids, Command.arm(), timeout_s=3.0))
-        _ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
-        _wait(
+        assert_replies_ok(s.command(ids, Command.arm(), timeout_s=3.0))
+        assert_replies_ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
+        wait_until(
             lambda: all_t(
                 lambda x: (
                     x.telemetry.landed_state == LandedState.IN_AIR
@@ -70,23 +57,23 @@ def flight(tmp_path_factory: pytest.TempPathFactory):
             60,
             "takeoff",
         )
-        _ok(s.command(ids, Command.prepare(), timeout_s=6.0))
-        _wait(lambda: all_t(lambda x: x.telemetry.phase == AgentPhase.READY), 90, "ready")
+        assert_replies_ok(s.command(ids, Command.prepare(), timeout_s=6.0))
+        wait_until(lambda: all_t(lambda x: x.telemetry.phase == AgentPhase.READY), 90, "ready")
         t0 = time.time_ns() + 1_000_000_000
-        _ok(s.command(ids, Command.start(t0), timeout_s=2.0))
+        assert_replies_ok(s.command(ids, Command.start(t0), timeout_s=2.0))
 
         def mission_s() -> float:
             return (time.time_ns() - t0) / 1e9
 
-        _wait(lambda: mission_s() >= 2.0, 10, "mission time 2 s")
+        wait_until(lambda: mission_s() >= 2.0, 10, "mission time 2 s")
         pace = s.command(ids, Command.pace(PACE_RATE, PACE_AT_S), timeout_s=2.0)
-        _ok(pace)
-        _wait(lambda: mission_s() >= KILL_AT_S, 10, "mission time 7 s")
+        assert_replies_ok(pace)
+        wait_until(lambda: mission_s() >= KILL_AT_S, 10, "mission time 7 s")
         dead_pid = L.supervisor.processes[f"vehicle {DEAD} agent"].pid
         os.kill(dead_pid, signal.SIGKILL)
-        _wait(lambda: mission_s() >= END_AT_S, 10, "mission time 11 s")
+        wait_until(lambda: mission_s() >= END_AT_S, 10, "mission time 11 s")
         alive = [v for v in ids if v != DEAD]
-        _ok(s.command(alive, Command.hold(), timeout_s=3.0))
+        assert_replies_ok(s.command(alive, Command.hold(), timeout_s=3.0))
         missing = s.command([DEAD], Command.hold(), timeout_s=2.0)[DEAD]
         view.close()
     finally:

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fleet_helpers import assert_all_down
+from fleet_helpers import assert_all_down, wait_until
 
 from tcpf_gcs.agent.mavlink_link import decode_px4_mode
 from tcpf_gcs.fleet.launcher import SIM_READY, FleetLauncher, FleetOptions
@@ -64,14 +64,6 @@ T_F_S = load_scenario(SCENARIO).mission.t_f_s
 _MAV_V2 = 0xFD
 _HEARTBEAT, _COMMAND_ACK, _STATUSTEXT = 0, 77, 253
 _MAV_CMD_DO_SET_MODE = 176
-
-
-def _wait(cond: Any, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout_s} s")
-        time.sleep(0.02)
 
 
 def _gcs_argv(*args: str) -> list[str]:
@@ -159,19 +151,19 @@ def _running_view(L: FleetLauncher, view: FleetView, timeout_s: float) -> int:
             for v in L.scenario.vehicle_ids
         )
 
-    _wait(all_running, timeout_s, "every agent running the mission")
+    wait_until(all_running, timeout_s, "every agent running the mission")
     s = view.snapshot()[L.scenario.vehicle_ids[0]]
     return time.time_ns() - round((view.now_s() - s.received_s + s.mission_time_s) * 1e9)
 
 
 def _until_mission_s(t0_ns: int, mission_s: float) -> None:
-    _wait(lambda: time.time_ns() >= t0_ns + mission_s * 1e9, 40, f"mission time {mission_s} s")
+    wait_until(lambda: time.time_ns() >= t0_ns + mission_s * 1e9, 40, f"mission time {mission_s} s")
 
 
 def _until_arrived(L: FleetLauncher, view: FleetView, lost: tuple[int, ...] = ()) -> None:
     """Every vehicle but the ``lost`` ones (whose agents suspend γ) at γ ≥ t_f."""
     t_f = L.scenario.mission.t_f_s
-    _wait(
+    wait_until(
         lambda: all(
             v in (snap := view.snapshot()) and snap[v].telemetry.gamma >= t_f
             for v in L.scenario.vehicle_ids
@@ -327,7 +319,7 @@ def fly_faults(run_dir: Path) -> FaultFlight:
         sim = L.supervisor.processes[f"vehicle {DEAD_VEHICLE} simulator"]
         f.marks_ns["kill_vehicle"] = time.time_ns()
         os.kill(sim.pid, signal.SIGKILL)
-        _wait(lambda: sim.popen.poll() is not None, 5, "simulator dead")
+        wait_until(lambda: sim.popen.poll() is not None, 5, "simulator dead")
 
         _until_mission_s(t0, CUT_AT_S + CUT_FOR_S)
         f.marks_ns["resume"] = relay.resume()
@@ -335,7 +327,7 @@ def fly_faults(run_dir: Path) -> FaultFlight:
         _until_mission_s(t0, KILL_GCS_AT_S)
         f.marks_ns["kill_gcs"] = time.time_ns()
         os.kill(gcs.pid, signal.SIGKILL)
-        _wait(lambda: gcs.popen.poll() is not None, 5, "GCS dead")
+        wait_until(lambda: gcs.popen.poll() is not None, 5, "GCS dead")
         f.gcs_returncode = gcs.popen.returncode
         f.marks_ns["monitor_start"] = time.time_ns()
         monitor = subprocess.Popen(

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from fleet_helpers import assert_all_down, launch
+from fleet_helpers import assert_all_down, assert_replies_ok, launch, wait_until
 
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.wire import AgentPhase, Command, LandedState
@@ -19,19 +19,6 @@ from tcpf_gcs.wire import AgentPhase, Command, LandedState
 pytestmark = pytest.mark.slow
 
 VICTIM, KILL_AT_S = 2, 6.0
-
-
-def _wait(cond, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout_s} s")
-        time.sleep(0.02)
-
-
-def _ok(replies) -> None:
-    bad = {v: r.message for v, r in replies.items() if not r.ok}
-    assert not bad, bad
 
 
 def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
@@ -45,27 +32,27 @@ def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
             snap = view.snapshot()
             return all(v in snap and pred(snap[v].telemetry) for v in ids)
 
-        _ok(s.command(ids, Command.arm(), timeout_s=3.0))
-        _ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
-        _wait(
+        assert_replies_ok(s.command(ids, Command.arm(), timeout_s=3.0))
+        assert_replies_ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
+        wait_until(
             lambda: all_t(
                 lambda t: t.landed_state == LandedState.IN_AIR and t.position_enu_m[2] > 4.0
             ),
             60,
             "takeoff",
         )
-        _ok(s.command(ids, Command.prepare(), timeout_s=6.0))
-        _wait(lambda: all_t(lambda t: t.phase == AgentPhase.READY), 90, "ready")
+        assert_replies_ok(s.command(ids, Command.prepare(), timeout_s=6.0))
+        wait_until(lambda: all_t(lambda t: t.phase == AgentPhase.READY), 90, "ready")
         t0 = time.time_ns() + 1_000_000_000
-        _ok(s.command(ids, Command.start(t0), timeout_s=2.0))
-        _wait(lambda: (time.time_ns() - t0) / 1e9 >= KILL_AT_S, 15, "mission time 6 s")
+        assert_replies_ok(s.command(ids, Command.start(t0), timeout_s=2.0))
+        wait_until(lambda: (time.time_ns() - t0) / 1e9 >= KILL_AT_S, 15, "mission time 6 s")
         name = f"vehicle {VICTIM} agent"
         old = L.supervisor.processes[name].pid
         os.kill(old, signal.SIGKILL)
-        _wait(lambda: L.supervisor.processes[name].popen.poll() is not None, 5, "agent dead")
+        wait_until(lambda: L.supervisor.processes[name].popen.poll() is not None, 5, "agent dead")
         L.supervisor.restart(name)
-        _wait(lambda: VICTIM in s.alive(), 20, "agent back")
-        _wait(
+        wait_until(lambda: VICTIM in s.alive(), 20, "agent back")
+        wait_until(
             lambda: (
                 view.get(VICTIM) is not None
                 and view.get(VICTIM).telemetry.phase == AgentPhase.RUNNING
@@ -75,7 +62,7 @@ def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
         )
         # Every vehicle arrives; the restarted one catches up through the coordination law.
         t_f = L.scenario.mission.t_f_s
-        _wait(lambda: all_t(lambda t: t.gamma >= t_f), 60, "arrival")
+        wait_until(lambda: all_t(lambda t: t.gamma >= t_f), 60, "arrival")
         time.sleep(0.5)  # the last rows of the logs
         view.close()
     finally:
