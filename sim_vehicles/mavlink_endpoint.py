@@ -632,6 +632,17 @@ class MavlinkEndpoint:
             getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n for n in self._builders
         }
         self._streamable = set(ONBOARD_LINK_RATES_HZ) | set(GCS_LINK_RATES_HZ) | {"HIGHRES_IMU"}
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Resolve every message's wire spec now, not in the first real-time ticks (20
+        co-hosted vehicles otherwise spend > 10 ms of their first tick on it)."""
+        view = self.vehicle.telemetry_view()
+        mav = self.links[0].mav
+        for build in self._builders.values():
+            msg = build(view)
+            if type(msg) is _Out and msg.cls not in self._specs:
+                self._specs[msg.cls] = _wire_spec(msg.cls, mav)
 
     @staticmethod
     def _bind(host: str, port: int, purpose: str) -> socket.socket:
