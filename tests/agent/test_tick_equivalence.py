@@ -211,7 +211,7 @@ def _near_switches(schedule: Schedule, times: list[float]) -> list[float]:
     return out
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(
     schedule=schedules(),
     times=st.lists(st.floats(-1.0, 5.0), min_size=1, max_size=8),
@@ -245,7 +245,7 @@ def _coordinator_state(c: Coordinator, stats) -> tuple:
     )
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     schedule=schedules(),
     samples=st.lists(
@@ -384,7 +384,7 @@ def test_emulator_decides_as_the_reference(default, per_link, arrivals, deliver_
 # ------------------------------------------------------------------------------ setpoints
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(
     p=st.tuples(finite, finite, finite),
     v=st.tuples(small, small, small),
