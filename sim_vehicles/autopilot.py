@@ -555,7 +555,7 @@ class Autopilot:
         self,
         now_s: float,
         estimate: Estimate,
-        mode: FlightMode = _M_AUTO_LOITER,
+        mode: FlightMode = FlightMode.AUTO_LOITER,
         true_hover_thrust: float | None = None,
     ) -> None:
         """Put the autopilot in the state a completed takeoff ends in, at ``estimate``.
