@@ -295,6 +295,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--fly-s", type=float, default=8.0, help="mission seconds flown")
     parser.add_argument("--quick", action="store_true", help="n = 5 only")
+    parser.add_argument(
+        "--sizes", type=int, nargs="+", choices=sorted(SCENARIOS), help="fleet sizes to fly"
+    )
     parser.add_argument("--lockstep-repeats", type=int, default=5)
     parser.add_argument("--skip-sitl", action="store_true", help="the lockstep part only")
     parser.add_argument("--out", default="out/bench")
@@ -329,7 +332,7 @@ def main() -> None:
             "raw_one_way_p50_ms": raw["p50_ms"] / 2,
             "raw_one_way_p99_ms": raw["p99_ms"] / 2,
         }
-        sizes = [5] if args.quick else [5, 10, 20]
+        sizes = args.sizes or ([5] if args.quick else [5, 10, 20])
         for n in sizes:
             for cohost in (False, True):
                 name = f"sitl n={n} {'cohosted' if cohost else 'process per agent'}"
