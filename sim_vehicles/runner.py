@@ -6,8 +6,8 @@ sockets (so commands and setpoints are handled as soon as they arrive), and afte
 lets every endpoint send what is due. Tick ``j`` (``steps_per_tick`` physics steps) is
 scheduled at ``t0 + j · period``; it *misses its deadline* when it starts more than one period
 late. A late loop catches up by running the due ticks back to back (no waiting until it is
-on schedule again); far behind (a suspended process), the schedule is re-anchored instead of
-racing to catch up; the skipped time is reported.
+on schedule again, but the sockets are read between them); far behind (a suspended process),
+the schedule is re-anchored instead of racing to catch up; the skipped time is reported.
 
 :class:`LoopStats` tells the two causes of a missed deadline apart: a *late wake-up* (the loop
 was idle, waiting for the tick, and the operating system resumed it late — another process
@@ -364,6 +364,11 @@ class VehicleHost:
                     run_late = 0
                     cause = ""
                 hist_late.add(late)
+                if not waited:
+                    # Catching up: take the input that arrived during the last tick before the
+                    # next one (a late run of ticks must not outrun the setpoints the agents
+                    # keep sending, or the offboard-loss timer would expire in simulated time).
+                    self._poll(self._wait(self._socks, 0.0))
                 waited = False
                 start = clock()
                 c0 = cpu()
