@@ -7,8 +7,10 @@ run directories under ``out/bench/scale_runs/``)
 and prints the tables of ``docs/benchmarks.md`` § Scale.
 
 Scenarios, flown as shipped: ``paper_5quad`` (n = 5), ``scale_10`` and ``scale_20`` (planned
-trajectories within 2.5 m/s climb and descent, ``MPC_Z_VEL_MAX_DN`` 3 m/s, directed ring schedules
-satisfying Assumption 3). The flight helpers are ``tests/integration/test_scale.py``'s.
+trajectories within 2.5 m/s climb and descent, ``MPC_Z_VEL_MAX_DN`` 3 m/s, 3-slot circulant
+schedules ``circulant_schedule(n, (2, 5, 6), "0.03")`` satisfying Assumption 3 with T = 0.09 s,
+δ = 0.03 s). Each row records the exact asymptotic rate of the scenario's schedule (``tcpf-gcs
+topology check``). The flight helpers are ``tests/integration/test_scale.py``'s.
 
 * **Lockstep** (one process, simulated clock, 400 Hz physics, 100 Hz agents): wall time, CPU
   time, real-time factor (simulated s / wall s: the harness flies start, mission and a 2 s margin
@@ -26,8 +28,8 @@ The machine is shared with other jobs: before each measurement the script waits 
 load with every measurement; CPU seconds are less sensitive to the load than wall times.
 
 Exit status 1 if some fleet did not arrive, or arrived further apart than the tests' bounds
-(``LOCKSTEP_SPREAD_BOUND_S``, ``SITL_SPREAD_BOUND_S``): the co-hosted SITL flights are checked
-here, not in CI (docs/benchmarks.md § Scale).
+(``LOCKSTEP_SPREAD_BOUND_S``, ``SITL_SPREAD_BOUND_S``); CI flies the 10-vehicle SITL flight too,
+the 20-vehicle one is checked only here (docs/benchmarks.md § Scale).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from test_scale import (  # noqa: E402  (the flights live with their tests)
     fly_cohosted,
     fly_lockstep,
     planned_vertical_speeds_m_s,
+    schedule_rate_per_s,
     vertical_limits_m_s,
 )
 
@@ -85,6 +88,7 @@ def measure_lockstep(n: int, quiet: tuple[float, float]) -> dict[str, Any]:
         "n": n,
         "scenario": str(SCENARIOS[n]),
         "t_f_s": scenario.mission.t_f_s,
+        "exact_rate_per_s": schedule_rate_per_s(scenario),
         "planned_climb_m_s": climb,
         "planned_descent_m_s": descent,
         "limits_m_s": vertical_limits_m_s(scenario),
@@ -107,10 +111,13 @@ def measure_sitl(n: int, runs_dir: Path, quiet: tuple[float, float]) -> dict[str
     scenario = SCENARIOS[n]
     f = fly_cohosted(scenario, runs_dir / f"sitl_{n}")
     cpu_total = sum(f.cpu_s.values())
-    sim_s = f.mission_wall_s * f.sim_loop.get("real_time_factor", math.nan)
+    # A fleet that never started the mission has an empty window: its rates are NaN, not errors.
+    window_s = f.mission_wall_s if f.mission_wall_s > 0 else math.nan
+    sim_s = window_s * f.sim_loop.get("real_time_factor", math.nan)
     return {
         "n": n,
         "scenario": str(scenario),
+        "exact_rate_per_s": schedule_rate_per_s(f.scenario),
         "error": f.error,
         "arrived": sum(t is not None for t in f.arrivals.values()),
         "spread_s": _finite(f.spread_s),
@@ -120,7 +127,7 @@ def measure_sitl(n: int, runs_dir: Path, quiet: tuple[float, float]) -> dict[str
         "mission_wall_s": f.mission_wall_s,
         "mission_span_s": f.mission_span_s,
         "cpu_s": f.cpu_s,
-        "cpu_cores_used": cpu_total / f.mission_wall_s,
+        "cpu_cores_used": cpu_total / window_s,
         "cpu_s_per_sim_s": cpu_total / sim_s,
         "cpu_s_per_sim_s_per_vehicle": cpu_total / sim_s / n,
         "sim_cpu_s_per_sim_s_per_vehicle": f.cpu_s["simulators"] / sim_s / n,
@@ -196,14 +203,15 @@ def print_tables(doc: dict[str, Any]) -> None:
         f"{m['load_after'][0]:.2f}"
     )
     print(
-        "\n| lockstep, n | t_f | planned climb / descent, limits UP / DN | wall | CPU "
+        "\n| lockstep, n | t_f | exact rate | planned climb / descent, limits UP / DN | wall | CPU "
         "| real-time factor | CPU ms / sim s per vehicle | arrival spread | load |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for f in doc["lockstep"]:
         up, dn = f["limits_m_s"]
         print(
-            f"| {f['n']} | {f['t_f_s']:g} s | {f['planned_climb_m_s']:.2f} / "
+            f"| {f['n']} | {f['t_f_s']:g} s | {f['exact_rate_per_s']:.3f} 1/s | "
+            f"{f['planned_climb_m_s']:.2f} / "
             f"{f['planned_descent_m_s']:.2f} m/s, {up:g} / {dn:g} m/s | {f['wall_s']:.1f} s | "
             f"{f['cpu_s']:.1f} s | {f['real_time_factor']:.2f} | "
             f"{1000 * f['cpu_s_per_sim_s_per_vehicle']:.1f} | "

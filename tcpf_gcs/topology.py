@@ -30,6 +30,7 @@ __all__ = [
     "Edge",
     "Schedule",
     "Slot",
+    "circulant_schedule",
     "digraph_from_edges",
     "laplacian",
 ]
@@ -360,3 +361,66 @@ def digraph_from_edges(
             raise FieldError(where, f"duplicate edge [{pair[0]}, {pair[1]}]")
         seen.add(pair)
     return Digraph(frozenset(seen), name)
+
+
+def circulant_schedule(n: int, offsets: Sequence[int], duration_s: Number | str) -> Schedule:
+    """A periodic schedule in which every vehicle hears exactly one neighbour in each slot.
+
+    Vehicles ``1..n`` sit on a logical ring; in slot k every vehicle i receives from the vehicle
+    ``offsets[k]`` places before it, ``((i - 1 - offsets[k]) mod n) + 1``. Each slot is thus a
+    permutation digraph: n edges, every vehicle hears one vehicle and is heard by one. Slot k's
+    graph is gcd(n, offsets[k]) disjoint directed cycles, so it contains a spanning tree on its
+    own only if gcd(n, offsets[k]) = 1; choose offsets sharing a factor with n for a network
+    that is never connected at an instant (as the paper's).
+
+    Parameters
+    ----------
+    n
+        Number of vehicles (ids 1..n), at least 2.
+    offsets
+        One ring offset per slot, each in 1..n − 1, played in order (repeats are allowed).
+    duration_s
+        Length of every slot, s (exact; a float is taken exactly, prefer a Fraction or ``str``
+        decimal such as ``"0.03"``).
+
+    Returns
+    -------
+    Schedule
+        The periodic schedule, slots named ``C<offset>``.
+
+    Raises
+    ------
+    ValueError
+        If ``n < 2``, ``offsets`` is empty or an offset is outside 1..n − 1.
+
+    Notes
+    -----
+    **Assumption 3.** With m = ``len(offsets)`` slots of length d, the schedule satisfies
+    Assumption 3 with T = m·d (one period) and δ = d if and only if gcd(n, offsets) = 1. A window
+    of one period covers exactly d of every slot whatever its start (the part of a slot cut off
+    at the window's start comes back at its end), so each edge integrates to d times the
+    number of slots that hold it, at least d; the δ-edges are the union graph, the circulant
+    digraph with connection set ``offsets``, which is strongly connected exactly when the
+    offsets generate the integers mod n, i.e. when gcd(n, offsets) = 1 (otherwise the cosets of
+    the subgroup they generate are never linked, and no T works).
+
+    **Consensus is the mean.** Every slot Laplacian is I − P with P a permutation matrix, so
+    1ᵀL(t) = 0 at all times: the fleet's mean virtual time is invariant under the coupling and
+    the consensus weights (:func:`tcpf_gcs.theory.rates.consensus_weights`) are uniform.
+
+    Examples
+    --------
+    >>> s = circulant_schedule(10, (2, 5, 6), "0.03")
+    >>> sorted(s.slots[0].graph.edges)[:2], s.period_s
+    ([(1, 9), (2, 10)], Fraction(9, 100))
+    """
+    if n < 2:
+        raise ValueError(f"a circulant schedule needs at least 2 vehicles, got n = {n}")
+    if not offsets:
+        raise ValueError("a circulant schedule needs at least one offset (one slot)")
+    for s in offsets:
+        if not 1 <= s <= n - 1:
+            raise ValueError(f"offset {s} is outside 1..{n - 1} (n = {n})")
+    d = Fraction(duration_s) if isinstance(duration_s, str) else _exact(duration_s)
+    slots = [([(i, (i - 1 - s) % n + 1) for i in range(1, n + 1)], d) for s in offsets]
+    return Schedule.from_edge_lists(range(1, n + 1), slots, names=[f"C{s}" for s in offsets])

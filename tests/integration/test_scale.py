@@ -1,5 +1,13 @@
-"""Scale: 10 and 20 vehicles (planned trajectories, ring schedules satisfying Assumption 3) in
-the lockstep harness and in co-hosted SITL (one simulator process, one agent process).
+"""Scale: 10 and 20 vehicles (planned trajectories, 3-slot circulant schedules satisfying
+Assumption 3 at a useful rate) in the lockstep harness and in co-hosted SITL (one simulator
+process, one agent process).
+
+The scale scenarios' networks are ``circulant_schedule(n, (2, 5, 6), "0.03")``: in each 0.03 s
+slot every vehicle hears one neighbour, no slot is connected, Assumption 3 holds with
+T = 0.09 s, δ = 0.03 s, and the exact asymptotic rate is 0.592 1/s (n = 10) and 0.561 1/s
+(n = 20), the paper's 0.560 1/s. The former directed rings (one edge per slot) also satisfied
+Assumption 3 but converged at 0.0145 and 0.0019 1/s, too slowly to act within a mission:
+:func:`test_scale_schedules_converge_at_a_useful_rate` keeps such a schedule from coming back.
 
 The scale scenarios are planned with climbs and descents within 2.5 m/s
 (``v_up_max_m_s``/``v_down_max_m_s`` of their plan specs) and boot their vehicles with
@@ -8,9 +16,9 @@ with PX4's vertical speed limits can fly them as shipped:
 :func:`test_planned_vertical_speeds_are_within_the_autopilot_limits` checks it.
 
 The flight helpers are shared with ``bench/bench_scale.py``, which times the same flights for
-n = 5, 10, 20 and flies co-hosted SITL with 10 and 20 vehicles (there only: the 10-vehicle flight
-alone takes ~60 s on a 2-core machine, more than the CI budget of these tests; see
-docs/benchmarks.md § Scale). In CI: the two lockstep flights (~6 s and ~13 s).
+n = 5, 10, 20 and flies co-hosted SITL with 10 and 20 vehicles (docs/benchmarks.md § Scale). In
+CI: the two lockstep flights and the co-hosted SITL flight of 10 vehicles (~60 s on 2 cores;
+the suite runs on two pytest-xdist workers).
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -32,20 +41,33 @@ from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionError, run_mission
 from tcpf_gcs.lockstep import LockstepResult, run_lockstep
 from tcpf_gcs.scenario import Scenario, load_scenario
+from tcpf_gcs.theory.assumption3 import check_assumption3, spanning_tree
+from tcpf_gcs.theory.rates import exact_rate
+from tcpf_gcs.topology import circulant_schedule
 from tcpf_gcs.trajectories.trajectory import Trajectory
 
 pytestmark = pytest.mark.slow
 
 SCALE = {10: Path("scenarios/scale_10.toml"), 20: Path("scenarios/scale_20.toml")}
 
-# Measured bounds (docs/benchmarks.md § Scale; the margins are stated there too).
-LOCKSTEP_SPREAD_BOUND_S = {10: 0.03, 20: 0.03}
-"""Lockstep: 10 vehicles 6.2 ms measured, 20 vehicles 2.1 ms (deterministic; bound ×5 the
-larger)."""
-SITL_SPREAD_BOUND_S = {10: 0.15, 20: 0.15}
-"""Co-hosted SITL: 10 vehicles 55 and 62 ms measured, 20 vehicles 62 ms (docs/benchmarks.md
-§ Scale: the directed rings converge with time constants of 69 s and 536 s, so the agents'
-per-flight along-track biases are hardly damped; ×2.4 for margin). ``bench_scale`` checks both."""
+# Measured bounds (docs/benchmarks.md § Scale, 2026-12-13 with the circulant schedules).
+LOCKSTEP_SPREAD_BOUND_S = {10: 0.005, 20: 0.005}
+"""Lockstep: 10 vehicles 0.35 ms measured, 20 vehicles 0.12 ms (deterministic; the directed rings
+gave 6.2 and 2.1 ms). Bound ×14 the larger, to absorb changes of the controller or the
+simulated vehicle, and still below what the rings gave."""
+SITL_SPREAD_BOUND_S = {10: 0.02, 20: 0.02}
+"""Co-hosted SITL: 10 vehicles 1.39 and 1.34 ms measured in two flights (the directed ring:
+55 and 62 ms); bound ×14 the larger, 2.5× inside the paper's 0.05 s. No 20-vehicle flight
+arrived on 2026-12-13 with either schedule (a simulator failsafe, docs/benchmarks.md § Scale):
+its bound is the 10-vehicle one, checked by ``bench_scale`` only."""
+SCHEDULE_OFFSETS = (2, 5, 6)
+"""Ring offsets of the scale scenarios' three slots (:func:`circulant_schedule`)."""
+MIN_EXACT_RATE_PER_S = 0.5
+"""The scale scenarios' schedules must converge at least this fast (exact asymptotic rate of
+the coordination error, ``tcpf-gcs topology check``): a time constant of at most 2 s, short
+against a 25-45 s mission. They reach 0.592 (n = 10) and 0.561 1/s (n = 20), the paper's
+schedule 0.560 1/s; the former directed rings, 0.0145 and 0.0019 1/s, fall short 34- and
+260-fold."""
 VERTICAL_HEADROOM = 1.15
 """Every scale scenario leaves the autopilot this factor above the planned vertical speeds
 (2.5 m/s planned against 3 m/s: 1.2), room for the path follower's corrections."""
@@ -72,6 +94,12 @@ def vertical_limits_m_s(scenario: Scenario) -> tuple[float, float]:
         p.get("MPC_Z_VEL_MAX_UP", specs["MPC_Z_VEL_MAX_UP"].default),
         p.get("MPC_Z_VEL_MAX_DN", specs["MPC_Z_VEL_MAX_DN"].default),
     )
+
+
+def schedule_rate_per_s(scenario: Scenario) -> float:
+    """Exact asymptotic rate of the scenario's coordination error (its gains and schedule), 1/s."""
+    g = scenario.mission.gains
+    return exact_rate(scenario.schedule, g.a, g.b).rate_per_s
 
 
 # ---------------------------------------------------------------------------------- flights
@@ -195,6 +223,24 @@ def fly_cohosted(scenario_path: Path, run_dir: Path, *, start_lead_s: float = 2.
 
 
 @pytest.mark.parametrize("n", [10, 20])
+def test_scale_schedules_converge_at_a_useful_rate(n: int) -> None:
+    """The committed schedule is the 3-slot circulant one, satisfies Assumption 3 with the T and
+    δ it claims, is never connected at an instant, and converges at a useful exact rate."""
+    sc = load_scenario(SCALE[n])
+    expected = circulant_schedule(n, SCHEDULE_OFFSETS, "0.03")
+    assert sc.schedule.periodic
+    assert [(s.graph.edges, s.duration_s) for s in sc.schedule.slots] == [
+        (s.graph.edges, s.duration_s) for s in expected.slots
+    ]
+    assert (sc.network.T_s, sc.network.delta_s) == (Fraction(9, 100), Fraction(3, 100))
+    verdict = check_assumption3(sc.schedule, sc.network.T_s, sc.network.delta_s)
+    assert verdict.holds and verdict.delta_star_s == sc.network.delta_s
+    for slot in sc.schedule.slots:  # connected only in the integral sense, as the paper's
+        assert spanning_tree(sc.vehicle_ids, slot.graph.edges, best_root=False)[2]
+    assert schedule_rate_per_s(sc) >= MIN_EXACT_RATE_PER_S
+
+
+@pytest.mark.parametrize("n", [10, 20])
 def test_planned_vertical_speeds_are_within_the_autopilot_limits(n: int) -> None:
     sc = load_scenario(SCALE[n])
     climb, descent = planned_vertical_speeds_m_s(sc)
@@ -216,11 +262,6 @@ def test_lockstep_fleet_arrives_together(n: int) -> None:
     assert cpu_s > 0.0 and result.sim_s > scenario.mission.t_f_s
 
 
-@pytest.mark.skip(
-    reason="co-hosted SITL with 10 vehicles takes ~60 s on 2 shared cores, the whole CI budget "
-    "of the scale tests: flown by bench/bench_scale.py (make bench), which fails without it; "
-    "remove this mark to run it"
-)
 def test_cohosted_sitl_10_vehicles(tmp_path: Path) -> None:
     f = fly_cohosted(SCALE[10], tmp_path / "run")
     assert f.error is None, f.error

@@ -42,8 +42,13 @@ def test_paper_topologies_are_d1_to_d3(paper: Scenario) -> None:
 
 
 def test_distinct_graphs_of_other_schedules() -> None:
-    sc = load_scenario("scenarios/scale_20.toml")
-    graphs = distinct_graphs(sc.schedule)
+    sc = load_scenario("scenarios/scale_20.toml")  # named graphs keep their names
+    captions = [c for _, c in distinct_graphs(sc.schedule)]
+    assert captions == ["C2: 0.03 s", "C5: 0.03 s", "C6: 0.03 s"]
+    ring = Schedule.from_edge_lists(
+        range(1, 21), [([((k + 1) % 20 + 1, k + 1)], "0.03") for k in range(20)]
+    )
+    graphs = distinct_graphs(ring)
     assert len(graphs) == 20 and graphs[0][1] == "D1: 0.03 s"  # inline edges get D<k>
     s = Schedule.from_edge_lists(
         (1, 2, 3),

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tcpf_gcs.scenario import load_scenario
+from tcpf_gcs.topology import circulant_schedule
 from tcpf_gcs.trajectories import FleetTrajectories, certify_plan, load_spec, plan
 from tcpf_gcs.trajectories.scenario_block import BEGIN_MARKER, END_MARKER, render_block
 
@@ -36,17 +38,20 @@ def test_committed_trajectories_are_certified(name: str) -> None:
     assert cert.ok, cert.violations()[:1]
 
 
-def test_scale_scenarios_use_the_directed_ring() -> None:
+def test_scale_scenarios_use_the_circulant_schedule() -> None:
+    """The scale networks are ``circulant_schedule(n, (2, 5, 6), "0.03")`` (their rate and
+    Assumption 3 are checked by tests/integration/test_scale.py)."""
     for n in (10, 20):
         sc = load_scenario(f"scenarios/scale_{n}.toml")
         assert sc.vehicle_ids == tuple(range(1, n + 1))
         assert sc.mission.fleet == f"scale{n}"
         assert [(p.at_s, p.rate) for p in sc.mission.pace] == [(0.0, 1.0)]
         assert all(v.initial_offset_enu_m == (0.0, 0.0, 0.0) for v in sc.vehicles)
-        for k, slot in enumerate(sc.network.slots):
-            assert slot.edges == (((k + 1) % n + 1, k + 1),)
-            assert float(slot.duration_s) == 0.03
-        assert float(sc.network.T_s) == pytest.approx(0.03 * n)
+        expected = circulant_schedule(n, (2, 5, 6), "0.03")
+        assert [(s.graph.edges, s.duration_s) for s in sc.schedule.slots] == [
+            (s.graph.edges, s.duration_s) for s in expected.slots
+        ]
+        assert (sc.network.T_s, sc.network.delta_s) == (Fraction(9, 100), Fraction(3, 100))
 
 
 @pytest.mark.parametrize(
