@@ -20,6 +20,7 @@ import collections
 import heapq
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tcpf_gcs.coordination import Gains, PaceProfile, coordination_accel
@@ -105,7 +106,7 @@ class LinkStats:
 class ScheduleTable:
     """One vehicle's view of a :class:`~tcpf_gcs.topology.Schedule` at float mission times.
 
-    :meth:`slot`, :meth:`switch_after`, :attr:`rows` and :attr:`active` give what
+    :meth:`slot`, :attr:`switch_after`, :attr:`rows` and :attr:`active` give what
     ``Schedule.slot_index_at``, ``next_switch_after_s``, ``neighbours_at(me, ·)`` and
     ``is_active(me, ·, ·)`` give, by the same operations on the same floats, without their
     per-call dispatch (the agent asks two to four times per tick; each call there costs about
@@ -119,7 +120,7 @@ class ScheduleTable:
         The receiving vehicle.
     """
 
-    __slots__ = ("active", "me", "period", "periodic", "rows", "schedule", "starts")
+    __slots__ = ("active", "me", "period", "periodic", "rows", "schedule", "starts", "switch_after")
 
     def __init__(self, schedule: Schedule, me: int) -> None:
         self.schedule = schedule
@@ -127,6 +128,8 @@ class ScheduleTable:
         self.periodic = schedule.periodic
         self.period = float(schedule.period_s)
         self.starts = [float(s) for s in schedule.starts_s]
+        self.switch_after: Callable[[float], float] = schedule.next_switch_after_s
+        """``Schedule.next_switch_after_s`` itself (already float arithmetic)."""
         graphs = [s.graph for s in schedule.slots]
         rows = [g.neighbours(me) for g in graphs]
         rows.append(schedule.tail.neighbours(me) if schedule.tail is not None else ())
@@ -145,23 +148,6 @@ class ScheduleTable:
         elif t_s >= self.period:
             return -1
         return bisect.bisect_right(self.starts, t_s) - 1
-
-    def switch_after(self, t_s: float) -> float:
-        """``Schedule.next_switch_after_s(t_s)``."""
-        P = self.period
-        starts = self.starts
-        eps = 1e-9
-        if self.periodic:
-            q = math.floor((t_s + eps) / P)
-            local = t_s - q * P
-            k = bisect.bisect_right(starts, local + eps)
-            return q * P + (starts[k] if k < len(starts) else P)
-        if t_s >= P - eps:
-            return math.inf
-        if t_s < 0.0:
-            return 0.0
-        k = bisect.bisect_right(starts, t_s + eps)
-        return starts[k] if k < len(starts) else P
 
 
 class LinkEmulator:
