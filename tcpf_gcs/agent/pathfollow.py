@@ -87,6 +87,24 @@ class Reference:
     yaw_rad: float
 
 
+def _feed_forward(
+    pd_dot: Vec3, pd_ddot: Vec3, gamma_dot: float, gamma_ddot: float, max_accel_m_s2: float
+) -> tuple[Vec3, Vec3]:
+    """v_d = ṗ_d γ̇ and a_d = p̈_d γ̇² + ṗ_d γ̈, a_d limited to ``max_accel_m_s2`` in norm."""
+    v = (pd_dot[0] * gamma_dot, pd_dot[1] * gamma_dot, pd_dot[2] * gamma_dot)
+    g2 = gamma_dot * gamma_dot
+    a = (
+        pd_ddot[0] * g2 + pd_dot[0] * gamma_ddot,
+        pd_ddot[1] * g2 + pd_dot[1] * gamma_ddot,
+        pd_ddot[2] * g2 + pd_dot[2] * gamma_ddot,
+    )
+    norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    if norm > max_accel_m_s2:
+        k = max_accel_m_s2 / norm
+        a = (a[0] * k, a[1] * k, a[2] * k)
+    return v, a
+
+
 def reference_from_trajectory(
     p_d_ned_m: Vec3,
     pd_dot_ned: Vec3,
@@ -102,17 +120,7 @@ def reference_from_trajectory(
     The acceleration feed-forward is limited to ``max_accel_m_s2`` in norm: a transient of γ̈
     (a neighbour reappearing, a pace step) must not command what no quadrotor can fly.
     """
-    v = (pd_dot_ned[0] * gamma_dot, pd_dot_ned[1] * gamma_dot, pd_dot_ned[2] * gamma_dot)
-    g2 = gamma_dot * gamma_dot
-    a = (
-        pd_ddot_ned[0] * g2 + pd_dot_ned[0] * gamma_ddot,
-        pd_ddot_ned[1] * g2 + pd_dot_ned[1] * gamma_ddot,
-        pd_ddot_ned[2] * g2 + pd_dot_ned[2] * gamma_ddot,
-    )
-    norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-    if norm > max_accel_m_s2:
-        k = max_accel_m_s2 / norm
-        a = (a[0] * k, a[1] * k, a[2] * k)
+    v, a = _feed_forward(pd_dot_ned, pd_ddot_ned, gamma_dot, gamma_ddot, max_accel_m_s2)
     return Reference(p_d_ned_m, v, a, yaw_rad)
 
 
@@ -138,17 +146,7 @@ def position_setpoint_from_trajectory(
     """``position_setpoint(reference_from_trajectory(...))`` without the intermediate
     :class:`Reference`: the agent's call at 50 Hz (the same floats, by the same operations;
     ``tests/agent/test_pathfollow.py``)."""
-    v = (pd_dot_ned[0] * gamma_dot, pd_dot_ned[1] * gamma_dot, pd_dot_ned[2] * gamma_dot)
-    g2 = gamma_dot * gamma_dot
-    a = (
-        pd_ddot_ned[0] * g2 + pd_dot_ned[0] * gamma_ddot,
-        pd_ddot_ned[1] * g2 + pd_dot_ned[1] * gamma_ddot,
-        pd_ddot_ned[2] * g2 + pd_dot_ned[2] * gamma_ddot,
-    )
-    norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-    if norm > max_accel_m_s2:
-        k = max_accel_m_s2 / norm
-        a = (a[0] * k, a[1] * k, a[2] * k)
+    v, a = _feed_forward(pd_dot_ned, pd_ddot_ned, gamma_dot, gamma_ddot, max_accel_m_s2)
     return PositionTarget(
         position_ned_m=p_d_ned_m, velocity_ned_m_s=v, accel_ned_m_s2=a, yaw_rad=yaw_rad
     )
