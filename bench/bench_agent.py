@@ -49,7 +49,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import statistics
 import threading
 import time
@@ -60,6 +59,7 @@ from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import run_mission
 from tcpf_gcs.lockstep import LockstepHarness, run_lockstep
+from tcpf_gcs.montecarlo import machine_info, wait_for_quiet
 from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.scenario import load_scenario
 
@@ -100,38 +100,12 @@ class LoadSampler:
         }
 
 
-def machine() -> dict[str, object]:
-    """Cores, CPU model, Python, date."""
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "nproc": os.cpu_count(),
-        "cpu_model": model,
-        "python": platform.python_version(),
-        "date": time.strftime("%Y-%m-%d %H:%M"),
-    }
-
-
-def wait_for_quiet(max_load: float | None, timeout_s: float) -> dict[str, float]:
-    """Wait (bounded) until the 1-minute load average is below ``max_load``.
-
-    Returns
-    -------
-    dict
-        ``waited_s`` and the ``load`` when done waiting (above ``max_load`` on a timeout).
-    """
+def quiet_wait(max_load: float | None, timeout_s: float) -> dict[str, float]:
+    """:func:`~tcpf_gcs.montecarlo.wait_for_quiet` (none if ``max_load`` is None), timed:
+    ``waited_s`` and the ``load`` when done waiting (above ``max_load`` on a timeout)."""
     t0 = time.monotonic()
-    while max_load is not None and os.getloadavg()[0] >= max_load:
-        if time.monotonic() - t0 > timeout_s:
-            break
-        time.sleep(5.0)
-    return {"waited_s": time.monotonic() - t0, "load": os.getloadavg()[0]}
+    value = os.getloadavg()[0] if max_load is None else wait_for_quiet(max_load, timeout_s)
+    return {"waited_s": time.monotonic() - t0, "load": value}
 
 
 def _per_round_minimum(runs: list[list[tuple[float, float, float]]]) -> tuple[float, ...]:
@@ -313,11 +287,11 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     load = LoadSampler()
-    host = machine()
+    host = machine_info()
     waits: dict[str, dict[str, float]] = {}
 
     def part(name: str) -> None:
-        waits[name] = wait_for_quiet(args.quiet_load, args.quiet_timeout_s)
+        waits[name] = quiet_wait(args.quiet_load, args.quiet_timeout_s)
         load.part(name)
 
     part("lockstep")
@@ -348,7 +322,7 @@ def main() -> None:
     loads = load.summary()
 
     print(
-        f"machine: {host['nproc']} cores, {host['cpu_model']}, Python {host['python']}, "
+        f"machine: {host['cpus']} cores, {host['cpu_model']}, Python {host['python']}, "
         f"{host['date']}"
     )
     for name, la in loads.items():

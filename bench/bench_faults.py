@@ -52,6 +52,8 @@ from test_sitl_faults import (  # noqa: E402
     fly_faults,
 )
 
+from tcpf_gcs.wire import DropReason  # noqa: E402
+
 _NAN = float("nan")
 
 
@@ -155,15 +157,7 @@ def measure_link_loss(f: FaultFlight) -> dict[str, Any]:
 
 
 def measure_bad_input(f: BadInputFlight) -> dict[str, Any]:
-    reasons = (
-        "malformed",
-        "wrong_version",
-        "unknown_type",
-        "wrong_fleet",
-        "spoofed_sender",
-        "replayed",
-        "foreign_key",
-    )
+    reasons = [r.value for r in DropReason]
     counted = {v: {k: f.summary(v)["transport"][k] for k in reasons} for v in range(1, 6)}
     mav = f.summary(COMMANDED)["mavlink"]
     sim = _sim_counters(f, FUZZED_VEHICLE)

@@ -52,6 +52,7 @@ from tcpf_gcs.gcs.mission import MissionOutcome, run_mission
 from tcpf_gcs.report.series import FleetSeries
 from tcpf_gcs.report.summary import DecayFit, RunSummary, fit_decay
 from tcpf_gcs.scenario import Scenario, load_scenario
+from tcpf_gcs.theory.rates import full_error_matrix
 from tcpf_gcs.topology import laplacian
 
 __all__ = [
@@ -223,16 +224,6 @@ def keep_coordinating(
 # ------------------------------------------------------------------------------------ measurements
 
 
-def _full_matrix(L: np.ndarray, a: float, b: float) -> np.ndarray:
-    """d/dt [δγ; e] for δγ = γ − ∫γ̇_d (removed by L1 = 0), e = γ̇ − γ̇_d, with ᾱ = 0."""
-    n = L.shape[0]
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    A[n:, :n] = -a * L
-    A[n:, n:] = -b * np.eye(n)
-    return A
-
-
 def predicted_fit(series: FleetSeries, scenario: Scenario, fit: DecayFit) -> DecayFit | None:
     """The fit the exact coordination dynamics give over ``fit``'s window, from the flight's state.
 
@@ -267,7 +258,7 @@ def predicted_fit(series: FleetSeries, scenario: Scenario, fit: DecayFit) -> Dec
             edges = sched.graph_at(0.5 * (tt + tn)).edges
             A = cache.get(edges)
             if A is None:
-                A = cache[edges] = _full_matrix(laplacian(edges, index), a, b)
+                A = cache[edges] = full_error_matrix(laplacian(edges, index), a, b)
             x = expm(A * (tn - tt)) @ x
             tt = tn
         return x

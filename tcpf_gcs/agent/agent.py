@@ -117,6 +117,11 @@ _DIRECT = {
 }
 
 
+def _taken_up_rate(gamma_dot_neighbours: float) -> float:
+    """γ̇ a rejoining or resuming agent starts from: its neighbours', within [0.5, 1.5]."""
+    return min(1.5, max(0.5, gamma_dot_neighbours))
+
+
 class AgentTransport(Protocol):
     """What an agent needs from its transport (FleetSession, or the lockstep bus)."""
 
@@ -434,19 +439,7 @@ class Agent:
         gd_nb = statistics.fmean(gd for _t, _g, gd in latest.values())
         g_me, dist = self._nearest_gamma(g_nb)
         self.t0_ns = t0
-        sc = self.scenario
-        self.coordinator = Coordinator(
-            me=self.vehicle_id,
-            schedule=sc.schedule,
-            gains=sc.mission.gains,
-            pace=self.pace,
-            gamma=g_me,
-            gamma_dot=min(1.5, max(0.5, gd_nb)),
-            t_s=t_now,
-            stale_timeout_s=self.config.stale_timeout_s,
-            extrapolate=self.config.extrapolate_neighbours,
-            max_step_s=1.0 / self.config.coord_rate_hz,
-        )
+        self.coordinator = self._new_coordinator(g_me, _taken_up_rate(gd_nb), t_now)
         self.phase = Phase.RUNNING
         self._rejoining = True
         self._stream_since = now
@@ -481,7 +474,7 @@ class Agent:
         else:
             g_nb, gd_nb = c.gamma, self.pace.rate(mission_t)
         g_me, dist = self._nearest_gamma(g_nb)
-        c.gamma, c.gamma_dot, c.gamma_ddot, c.t_s = g_me, min(1.5, max(0.5, gd_nb)), 0.0, mission_t
+        c.gamma, c.gamma_dot, c.gamma_ddot, c.t_s = g_me, _taken_up_rate(gd_nb), 0.0, mission_t
         self._suspended = False
         self._reengage_at = now  # ask for OFFBOARD again: the vehicle is in its failsafe hold
         self._event(
@@ -526,21 +519,25 @@ class Agent:
 
     # ------------------------------------------------------------------ coordination
 
-    def _start_running(self) -> None:
-        g0, gd0 = self.scenario.gamma0(self.vehicle_id)
+    def _new_coordinator(self, gamma: float, gamma_dot: float, t_s: float) -> Coordinator:
+        """This vehicle's coordination state, from (γ, γ̇) at mission time ``t_s``."""
         sc = self.scenario
-        self.coordinator = Coordinator(
+        return Coordinator(
             me=self.vehicle_id,
             schedule=sc.schedule,
             gains=sc.mission.gains,
             pace=self.pace,
-            gamma=g0,
-            gamma_dot=gd0,
-            t_s=0.0,
+            gamma=gamma,
+            gamma_dot=gamma_dot,
+            t_s=t_s,
             stale_timeout_s=self.config.stale_timeout_s,
             extrapolate=self.config.extrapolate_neighbours,
             max_step_s=1.0 / self.config.coord_rate_hz,
         )
+
+    def _start_running(self) -> None:
+        g0, gd0 = self.scenario.gamma0(self.vehicle_id)
+        self.coordinator = self._new_coordinator(g0, gd0, 0.0)
         self.phase = Phase.RUNNING
         self._event(EventLevel.INFO, "mission running: coordinated path following")
 

@@ -35,6 +35,7 @@ __all__ = [
     "consensus_weights",
     "error_dynamics_matrix",
     "exact_rate",
+    "full_error_matrix",
     "monodromy",
 ]
 
@@ -50,7 +51,9 @@ def error_dynamics_matrix(L: NDArray, a: float, b: float) -> NDArray:
     return A
 
 
-def _full_matrix(L: NDArray, a: float, b: float) -> NDArray:
+def full_error_matrix(L: NDArray, a: float, b: float) -> NDArray:
+    """d/dt [δγ; e] for δγ = γ − ∫γ̇_d and e = γ̇ − γ̇_d with ᾱ = 0 (2n states, the consensus
+    direction kept), for a fixed Laplacian."""
     n = L.shape[0]
     A = np.zeros((2 * n, 2 * n))
     A[:n, n:] = np.eye(n)
@@ -68,7 +71,7 @@ def monodromy(schedule: Schedule, a: float, b: float, *, full: bool = False) -> 
 
     For a finite schedule: the transition over its finite part.
     """
-    build = _full_matrix if full else error_dynamics_matrix
+    build = full_error_matrix if full else error_dynamics_matrix
     size = 2 * schedule.n if full else 2 * schedule.n - 1
     Phi = np.eye(size)
     cache: dict[tuple[frozenset, float], NDArray] = {}
@@ -165,7 +168,7 @@ def consensus_weights(schedule: Schedule, a: float, b: float) -> ConsensusWeight
     else:
         assert schedule.tail is not None
         Lbar = laplacian(schedule.tail.edges, schedule.index)
-        M = _full_matrix(Lbar, a, b).T
+        M = full_error_matrix(Lbar, a, b).T
     ns = null_space(M, rcond=1e-9)
     if ns.shape[1] != 1:
         raise ValueError(

@@ -48,6 +48,7 @@ from tcpf_gcs.wire import (
     Command,
     Coord,
     Direction,
+    DropReason,
     Header,
     LandedState,
     LinkState,
@@ -389,15 +390,7 @@ def test_every_forged_sample_is_dropped_and_counted(flight: BadInputFlight) -> N
         if v == COMMANDED:  # the forged commands and uplink MAVLink
             expected = {"spoofed_sender": flight.uplink_sent + 1, "replayed": 1}
             expected.update(wrong_fleet=1, malformed=1)
-        for reason in (
-            "malformed",
-            "wrong_version",
-            "unknown_type",
-            "wrong_fleet",
-            "spoofed_sender",
-            "replayed",
-            "foreign_key",
-        ):
+        for reason in (r.value for r in DropReason):
             assert counters[reason] == expected.get(reason, 0), (v, reason, counters)
 
 
