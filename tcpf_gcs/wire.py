@@ -6,11 +6,11 @@ implementation and the two must agree.
 
 Every payload is a 32-byte :class:`Header` followed by one body. The bodies are the frozen
 dataclasses :class:`Coord`, :class:`Telemetry`, :class:`MavlinkFrame`, :class:`Command`,
-:class:`Reply` and :class:`Event`. :func:`encode` packs ``(header, body)``; :func:`decode`
-unpacks a payload into an :class:`Envelope` or raises exactly one :class:`WireError` subclass
-saying what is wrong. All integers are little-endian; floats are IEEE 754 binary64 (binary32
-for the battery percentage). The layouts are fixed per protocol version: a payload of the wrong
-length is an error, never silently padded or truncated.
+:class:`Reply`, :class:`Event` and :class:`Pace`. :func:`encode` packs ``(header, body)``;
+:func:`decode` unpacks a payload into an :class:`Envelope` or raises exactly one
+:class:`WireError` subclass saying what is wrong. All integers are little-endian; floats are
+IEEE 754 binary64 (binary32 for the battery percentage). The layouts are fixed per protocol
+version: a payload of the wrong length is an error, never silently padded or truncated.
 
 Senders are identified by a 16-bit id: vehicles ``1..255`` (their MAVLink system id),
 ground stations ``256..65535``. Each sender process has an *epoch* (its start time, UTC ns) and
@@ -38,6 +38,7 @@ __all__ = [
     "KEY_ROOT",
     "MAGIC",
     "MAX_MAVLINK_BYTES",
+    "MAX_PACE_KNOTS",
     "MAX_TEXT_BYTES",
     "MISSION_SEGMENT",
     "PROTOCOL_VERSION",
@@ -61,6 +62,7 @@ __all__ = [
     "LinkState",
     "MavlinkFrame",
     "MsgType",
+    "Pace",
     "ReplayGuard",
     "Reply",
     "ReplyStatus",
@@ -97,6 +99,8 @@ MAX_TEXT_BYTES: Final = 4000
 """Longest UTF-8 text (bytes) of a :class:`Reply` message or an :class:`Event`."""
 MAX_MAVLINK_BYTES: Final = 8192
 """Longest raw MAVLink data of one :class:`MavlinkFrame` (bytes)."""
+MAX_PACE_KNOTS: Final = 255
+"""Most knots of one :class:`Pace` profile."""
 VEHICLE_IDS: Final = range(1, 256)
 """Sender ids of vehicles (= MAVLink system id)."""
 GROUND_STATION_IDS: Final = range(256, 65536)
@@ -186,6 +190,7 @@ class MsgType(enum.IntEnum):
     COMMAND = 4
     REPLY = 5
     EVENT = 6
+    PACE = 7
 
 
 class LinkState(enum.IntEnum):
@@ -796,7 +801,79 @@ class Event:
         _text("Event", "text", self.text)
 
 
-Body = Coord | Telemetry | MavlinkFrame | Command | Reply | Event
+@dataclass(frozen=True, slots=True)
+class Pace:
+    """The γ̇_d profile an agent flies, as the GCS's PACE commands made it (≈ 1 Hz).
+
+    The knots are those of :class:`tcpf_gcs.coordination.PaceProfile`: γ̇_d is piecewise
+    linear through ``(knots_t_s[k], knots_rate[k])`` and constant after the last knot; a
+    repeated time is a step. A restarted agent takes up the newest profile its peers fly
+    (:meth:`newer_than`); ``docs/agent.md``.
+
+    Parameters
+    ----------
+    knots_t_s
+        Knot times, mission time, s: 1..:data:`MAX_PACE_KNOTS` finite values, non-decreasing,
+        the first 0.
+    knots_rate
+        γ̇_d at each knot (finite, > 0), as many as ``knots_t_s``.
+    changes
+        How many GCS pace changes this profile embodies (``0..2**32-1``; 0: the scenario's own).
+    changed_utc_ns
+        When the latest of those changes was accepted, UTC ns since 1970 (by the agent that
+        accepted it, ``1..2**63-1``); 0 if and only if ``changes`` is 0.
+    """
+
+    MSG_TYPE: ClassVar[MsgType] = MsgType.PACE
+
+    knots_t_s: tuple[float, ...]
+    knots_rate: tuple[float, ...]
+    changes: int = 0
+    changed_utc_ns: int = 0
+
+    def __post_init__(self) -> None:
+        c = "Pace"
+        ts, rs = self.knots_t_s, self.knots_rate
+        if not isinstance(ts, tuple) or not 1 <= len(ts) <= MAX_PACE_KNOTS:
+            raise BadFieldError(
+                f"{c}.knots_t_s", f"must be a tuple of 1..{MAX_PACE_KNOTS} times, got {ts!r}"
+            )
+        if not isinstance(rs, tuple) or len(rs) != len(ts):
+            raise BadFieldError(
+                f"{c}.knots_rate", f"must be a tuple of {len(ts)} rates (one per knot)"
+            )
+        prev = 0.0
+        for t in ts:
+            _finite(c, "knots_t_s", t)
+            if t < prev:
+                raise BadFieldError(f"{c}.knots_t_s", f"must be non-decreasing, got {ts!r}")
+            prev = t
+        if ts[0] != 0.0:
+            raise BadFieldError(f"{c}.knots_t_s", f"the first knot must be at 0 s, got {ts[0]!r}")
+        for r in rs:
+            _finite(c, "knots_rate", r)
+            if not r > 0.0:
+                raise BadFieldError(f"{c}.knots_rate", f"must be > 0, got {r!r}")
+        _int_range(c, "changes", self.changes, 0, _U32)
+        _int_range(c, "changed_utc_ns", self.changed_utc_ns, 0, _I64_MAX)
+        if (self.changes == 0) != (self.changed_utc_ns == 0):
+            raise BadFieldError(
+                f"{c}.changed_utc_ns",
+                f"must be 0 exactly when changes is 0, got {self.changed_utc_ns} with "
+                f"{self.changes} changes",
+            )
+
+    @property
+    def revision(self) -> tuple[int, int]:
+        """``(changed_utc_ns, changes)``: the larger revision is the newer profile."""
+        return (self.changed_utc_ns, self.changes)
+
+    def newer_than(self, other: Pace) -> bool:
+        """True if this profile comes from a later pace change than ``other``'s."""
+        return self.revision > other.revision
+
+
+Body = Coord | Telemetry | MavlinkFrame | Command | Reply | Event | Pace
 """Any message body."""
 
 
@@ -824,6 +901,8 @@ _CMD_START = struct.Struct("<q")
 _CMD_PACE = struct.Struct("<dd")
 _REPLY_FIXED = struct.Struct("<BB")
 _EVENT_FIXED = struct.Struct("<B")
+_PACE_FIXED = struct.Struct("<IB3sq")  # changes, n_knots, reserved, changed_utc_ns
+_PACE_KNOT = struct.Struct("<dd")  # t_s, rate
 assert _HEADER.size == HEADER_SIZE
 assert _COORD.size == HEADER_SIZE + _COORD_BODY.size
 
@@ -915,6 +994,17 @@ def _enc_event(h: Header, b: Event) -> bytes:
     return b"".join((_pack_header(h, MsgType.EVENT), _EVENT_FIXED.pack(b.level), b.text.encode()))
 
 
+def _enc_pace(h: Header, b: Pace) -> bytes:
+    knots = [v for pair in zip(b.knots_t_s, b.knots_rate, strict=True) for v in pair]
+    return b"".join(
+        (
+            _pack_header(h, MsgType.PACE),
+            _PACE_FIXED.pack(b.changes, len(b.knots_t_s), b"\0\0\0", b.changed_utc_ns),
+            struct.pack(f"<{len(knots)}d", *knots),
+        )
+    )
+
+
 _ENCODERS: Final = {
     Coord: _enc_coord,
     Telemetry: _enc_telemetry,
@@ -922,6 +1012,7 @@ _ENCODERS: Final = {
     Command: _enc_command,
     Reply: _enc_reply,
     Event: _enc_event,
+    Pace: _enc_pace,
 }
 
 
@@ -1069,6 +1160,22 @@ def _dec_event(payload: bytes) -> Event:
     return Event(level, _decode_text("Event", "text", raw))
 
 
+def _dec_pace(payload: bytes) -> Pace:
+    off = HEADER_SIZE
+    _need(payload, off, _PACE_FIXED.size, "Pace")
+    changes, n, reserved, changed_ns = _PACE_FIXED.unpack_from(payload, off)
+    if reserved != b"\0\0\0":
+        raise BadFieldError("Pace.reserved", f"bytes 5-7 must be 0, got {reserved!r}")
+    if n == 0:
+        raise BadFieldError("Pace.knots_t_s", "must have at least one knot, got 0")
+    off += _PACE_FIXED.size
+    end = off + n * _PACE_KNOT.size
+    _need(payload, 0, end, f"Pace with {n} knots")
+    _exact(payload, end, "Pace")
+    values = struct.unpack_from(f"<{2 * n}d", payload, off)
+    return Pace(values[0::2], values[1::2], changes, changed_ns)
+
+
 _DECODERS: Final = {
     MsgType.COORD: _dec_coord,
     MsgType.TELEMETRY: _dec_telemetry,
@@ -1076,6 +1183,7 @@ _DECODERS: Final = {
     MsgType.COMMAND: _dec_command,
     MsgType.REPLY: _dec_reply,
     MsgType.EVENT: _dec_event,
+    MsgType.PACE: _dec_pace,
 }
 
 
@@ -1175,6 +1283,7 @@ _VEHICLE_TOPICS: Final[dict[str, MsgType]] = {
     "event": MsgType.EVENT,
     "mavlink/down": MsgType.MAVLINK,
     "mavlink/up": MsgType.MAVLINK,
+    "pace": MsgType.PACE,
 }
 _MISSION_TOPICS: Final[dict[str, MsgType]] = {
     "event": MsgType.EVENT,
@@ -1183,6 +1292,7 @@ _TOPIC_OF_TYPE: Final = {
     Coord: "coord",
     Telemetry: "telemetry",
     Event: "event",
+    Pace: "pace",
 }
 
 
@@ -1227,6 +1337,7 @@ def data_key(fleet: str, sender_id: int, body: Body) -> str:
     body                      sender                 key (under ``tcpf/<fleet>/``)
     ========================  =====================  ==========================================
     Coord, Telemetry          vehicle ``v``          ``v/coord``, ``v/telemetry``
+    Pace                      vehicle ``v``          ``v/pace``
     Event                     vehicle ``v``          ``v/event``
     Event                     ground station         ``mission/event``
     MavlinkFrame DOWN         vehicle ``v``          ``v/mavlink/down`` (``body.vehicle_id == v``)

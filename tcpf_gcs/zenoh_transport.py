@@ -55,6 +55,7 @@ from tcpf_gcs.wire import (
     Header,
     MavlinkFrame,
     MsgType,
+    Pace,
     ReplayGuard,
     Reply,
     ReplyStatus,
@@ -480,6 +481,7 @@ _QOS: dict[type, dict[str, Any]] = {
     Telemetry: {"priority": zenoh.Priority.DATA},
     MavlinkFrame: {"priority": zenoh.Priority.DATA, "express": True},
     Event: {"priority": zenoh.Priority.DATA_LOW},
+    Pace: {"priority": zenoh.Priority.DATA},
 }
 
 
@@ -697,7 +699,8 @@ class FleetSession:
             A vehicle id this process speaks for, or this session's ground-station id (for
             uplink MAVLink and mission-wide events).
         body
-            A :class:`Coord`, :class:`Telemetry`, :class:`MavlinkFrame` or :class:`Event`.
+            A :class:`Coord`, :class:`Telemetry`, :class:`MavlinkFrame`, :class:`Event` or
+            :class:`Pace`.
         mission_time_s
             The sender's mission time now (s); NaN before the mission starts.
 
@@ -754,7 +757,7 @@ class FleetSession:
         Called from a Zenoh thread (see the module docstring): keep it short. Exceptions are
         caught, counted in ``handler_errors`` and logged once per handler.
         """
-        if kind not in (Coord, Telemetry, MavlinkFrame, Event):
+        if kind not in (Coord, Telemetry, MavlinkFrame, Event, Pace):
             raise ValueError(f"{kind!r} is not a published message type")
         with self._lock:
             self._handlers[kind] = (*self._handlers.get(kind, ()), handler)
@@ -812,7 +815,7 @@ class FleetSession:
         route = self._routes.get(key)
         if route is None:
             route = parse_data_key(self._prefix, key)
-            if route is not None:  # valid keys are few (255 vehicles x 5 topics + mission)
+            if route is not None:  # valid keys are few (255 vehicles x 6 topics + mission)
                 self._routes[key] = route
         if route is None:
             self._drop(DropReason.FOREIGN_KEY, f"{key}: not a tcpf data key")

@@ -10,6 +10,7 @@ import json
 import math
 import random
 import shutil
+import struct
 import subprocess
 import threading
 import time
@@ -32,6 +33,7 @@ from tcpf_gcs.wire import (
     EventLevel,
     Header,
     MsgType,
+    Pace,
     ReplyStatus,
     decode,
     encode,
@@ -340,6 +342,64 @@ def test_forged_samples_are_dropped_and_counted(router, raw) -> None:
     for reason, n in expected.items():
         assert getattr(after, reason) - getattr(before, reason) == n, (reason, after)
     assert accepted9 == [(epoch, 0), (epoch + 1, 0)]
+    assert after.handler_errors == before.handler_errors
+
+
+def test_pace_profiles_flow_and_malformed_ones_are_dropped_and_counted(router, raw) -> None:
+    tag, epoch = fleet_tag(FLEET), time.time_ns()
+    base = f"tcpf/{FLEET}"
+    good = Pace((0.0, 4.0, 4.0), (1.0, 1.0, 0.95), 1, epoch)
+
+    def pace(seq: int, sender: int = 9) -> bytes:
+        return encode(Header(tag, sender, epoch, seq, 5.0), good)
+
+    def with_knot(payload: bytes, k: int, value: float) -> bytes:
+        at = HEADER_SIZE + 16 + 8 * k
+        return payload[:at] + struct.pack("<d", value) + payload[at + 8 :]
+
+    forged = [
+        (f"{base}/9/pace", pace(0), "accepted"),
+        (f"{base}/9/pace", with_knot(pace(1), 0, 1.0), "malformed"),  # first knot not at 0
+        (f"{base}/9/pace", with_knot(pace(2), 2, math.nan), "malformed"),  # NaN time
+        (f"{base}/9/pace", with_knot(pace(3), 4, 3.0), "malformed"),  # decreasing times
+        (f"{base}/9/pace", with_knot(pace(4), 5, math.inf), "malformed"),  # infinite rate
+        (f"{base}/9/pace", pace(5) + b"\0" * 16, "malformed"),  # more knots than it says
+        (f"{base}/9/pace", pace(6)[:-1], "malformed"),
+        (f"{base}/9/pace", pace(7, sender=8), "spoofed_sender"),
+        (f"{base}/9/coord", pace(8), "foreign_key"),
+        (f"{base}/mission/pace", pace(9), "foreign_key"),
+        (f"{base}/9/pace", pace(10), "accepted"),
+    ]
+    got: list[tuple[int, Pace]] = []
+    marker = threading.Event()
+
+    def on_pace(rx: Received[Pace]) -> None:
+        if rx.header.sender_id == 9:
+            got.append((rx.header.seq, rx.body))
+
+    def on_event(rx: Received[Event]) -> None:
+        if rx.body.text == "end of paces":
+            marker.set()
+
+    router.on(Pace, on_pace)
+    router.on(Event, on_event)
+    before = router.counters()
+    try:
+        for key, payload, _ in forged:
+            raw.put(key, payload)
+        raw.put(
+            f"{base}/9/event",
+            encode(Header(tag, 9, epoch, 0, 0.0), Event(EventLevel.INFO, "end of paces")),
+        )
+        assert marker.wait(10.0)
+    finally:
+        router.off(Pace, on_pace)
+        router.off(Event, on_event)
+    after = router.counters()
+    for reason in ("malformed", "spoofed_sender", "foreign_key", "replayed"):
+        n = sum(1 for *_, why in forged if why == reason)
+        assert getattr(after, reason) - getattr(before, reason) == n, (reason, after)
+    assert got == [(0, good), (10, good)]
     assert after.handler_errors == before.handler_errors
 
 

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from tcpf_gcs import wire
 from tcpf_gcs.wire import (
     HEADER_SIZE,
+    MAX_PACE_KNOTS,
     MAX_TEXT_BYTES,
     AgentPhase,
     BadFieldError,
@@ -30,6 +31,7 @@ from tcpf_gcs.wire import (
     LinkState,
     MavlinkFrame,
     MsgType,
+    Pace,
     ReplayGuard,
     Reply,
     ReplyStatus,
@@ -118,7 +120,21 @@ replies = st.builds(
     message=texts,
 )
 events = st.builds(Event, level=st.sampled_from(EventLevel), text=texts)
-bodies = st.one_of(coords, telemetries(), mavlink_frames, commands, replies, events)
+
+
+@st.composite
+def paces(draw: st.DrawFn) -> Pace:
+    gaps = draw(st.lists(st.floats(0.0, 1e6), max_size=MAX_PACE_KNOTS - 1))
+    ts = [0.0]
+    for g in gaps:
+        ts.append(ts[-1] + g)
+    rates = draw(st.lists(positive, min_size=len(ts), max_size=len(ts)))
+    changes = draw(u32)
+    changed = 0 if changes == 0 else draw(st.integers(1, 2**63 - 1))
+    return Pace(tuple(ts), tuple(rates), changes, changed)
+
+
+bodies = st.one_of(coords, telemetries(), mavlink_frames, commands, replies, events, paces())
 
 
 def same(a: object, b: object) -> bool:
@@ -208,6 +224,24 @@ def test_command_layouts(cmd: Command, args: bytes) -> None:
     assert p[HEADER_SIZE + 1 :] == args
 
 
+def test_pace_layout_matches_the_byte_table() -> None:
+    h = Header(7, 3, 11, 5, 1.25)
+    p = Pace((0.0, 15.3, 15.3), (1.0, 1.0, 0.9), 2, 1_800_000_000_123_456_789)
+    payload = encode(h, p)
+    assert len(payload) == 48 + 16 * 3 and payload[3] == 7
+    assert struct.unpack_from("<IB3sq", payload, 32) == (2, 3, b"\0\0\0", p.changed_utc_ns)
+    assert struct.unpack_from("<6d", payload, 48) == (0.0, 1.0, 15.3, 1.0, 15.3, 0.9)
+    assert decode(payload).body == p
+
+
+def test_the_newer_pace_profile_is_the_later_change() -> None:
+    scenario = Pace((0.0,), (1.0,))
+    first = Pace((0.0, 4.0, 4.0), (1.0, 1.0, 0.9), 1, 1_000)
+    later = Pace((0.0, 2.0, 2.0), (1.0, 1.0, 1.1), 1, 2_000)  # one change, accepted later
+    assert first.newer_than(scenario) and later.newer_than(first)
+    assert not first.newer_than(first) and not scenario.newer_than(later)
+
+
 def test_reply_and_event_carry_utf8_text() -> None:
     p = encode(Header(1, 3, 2, 0, 0.0), Reply(ReplyStatus.REJECTED, CommandCode.ARM, "véhicule 3"))
     assert p[HEADER_SIZE : HEADER_SIZE + 2] == bytes([1, 1])
@@ -273,6 +307,10 @@ def _body(msg_type: MsgType, raw: bytes) -> bytes:
     )
 
 
+PACE_OK = encode(Header(7, 3, 11, 5, 1.25), Pace((0.0, 4.0, 4.0), (1.0, 1.0, 0.9), 1, 99))
+KNOTS = HEADER_SIZE + 16  # offset of the first knot of a Pace payload
+
+
 TELEM_OK = encode(
     Header(7, 3, 11, 5, 1.25),
     Telemetry(
@@ -322,6 +360,18 @@ TELEM_OK = encode(
         (_body(MsgType.REPLY, bytes([0, 1]) + b"x" * (MAX_TEXT_BYTES + 1)), "Reply.message"),
         (_body(MsgType.EVENT, bytes([11]) + b"hi"), "Event.level"),
         (_body(MsgType.EVENT, bytes([20, 0xC3])), "Event.text"),
+        (patched(PACE_OK, HEADER_SIZE + 4, "<B", 0), "Pace.knots_t_s"),  # no knot
+        (patched(PACE_OK, HEADER_SIZE + 6, "<B", 1), "Pace.reserved"),
+        (patched(PACE_OK, HEADER_SIZE + 8, "<q", 0), "Pace.changed_utc_ns"),  # 1 change
+        (patched(PACE_OK, HEADER_SIZE + 8, "<q", -5), "Pace.changed_utc_ns"),
+        (patched(PACE_OK, HEADER_SIZE + 0, "<I", 0), "Pace.changed_utc_ns"),  # 0 changes
+        (patched(PACE_OK, KNOTS, "<d", 1.0), "Pace.knots_t_s"),  # first knot not at 0
+        (patched(PACE_OK, KNOTS + 16, "<d", math.nan), "Pace.knots_t_s"),
+        (patched(PACE_OK, KNOTS + 16, "<d", math.inf), "Pace.knots_t_s"),
+        (patched(PACE_OK, KNOTS + 32, "<d", 3.0), "Pace.knots_t_s"),  # decreasing
+        (patched(PACE_OK, KNOTS + 8, "<d", math.nan), "Pace.knots_rate"),
+        (patched(PACE_OK, KNOTS + 40, "<d", 0.0), "Pace.knots_rate"),
+        (patched(PACE_OK, KNOTS + 40, "<d", -0.9), "Pace.knots_rate"),
     ],
 )
 def test_bad_field_values_name_the_field(payload: bytes, field: str) -> None:
@@ -342,6 +392,10 @@ def test_bad_field_values_name_the_field(payload: bytes, field: str) -> None:
         (_body(MsgType.COMMAND, bytes([6]) + b"\0" * 17), TrailingBytesError),
         (_body(MsgType.REPLY, bytes([0])), TruncatedError),
         (_body(MsgType.EVENT, b""), TruncatedError),
+        (PACE_OK[:-8], TruncatedError),
+        (PACE_OK[: HEADER_SIZE + 10], TruncatedError),
+        (PACE_OK + b"\0" * 16, TrailingBytesError),  # one knot more than n_knots says
+        (patched(PACE_OK, HEADER_SIZE + 4, "<B", 255), TruncatedError),  # 255 knots claimed
     ],
 )
 def test_body_length_errors(payload: bytes, error: type[WireError]) -> None:
@@ -397,6 +451,13 @@ def test_telemetry_lists_must_be_strictly_increasing() -> None:
         lambda: Event(EventLevel.INFO, "x" * (MAX_TEXT_BYTES + 1)),
         lambda: Event(15, "x"),
         lambda: Reply(ReplyStatus.OK, None, "\ud800"),  # lone surrogate: not UTF-8
+        lambda: Pace((), ()),
+        lambda: Pace((0.0,) * (MAX_PACE_KNOTS + 1), (1.0,) * (MAX_PACE_KNOTS + 1)),
+        lambda: Pace((0.0, 1.0), (1.0,)),
+        lambda: Pace([0.0], [1.0]),  # type: ignore[arg-type]
+        lambda: Pace((0.0, math.nan), (1.0, 1.0)),
+        lambda: Pace((0.0,), (1.0,), changes=1),  # a change needs its instant
+        lambda: Pace((0.0,), (1.0,), changes=-1, changed_utc_ns=5),
     ],
 )
 def test_invalid_messages_cannot_be_built(build) -> None:
@@ -468,6 +529,7 @@ def test_data_keys_follow_the_layout() -> None:
     tel = decode(TELEM_OK).body
     assert k("demo", 3, tel) == "tcpf/demo/3/telemetry"
     assert k("demo", 3, Event(EventLevel.INFO, "x")) == "tcpf/demo/3/event"
+    assert k("demo", 3, Pace((0.0,), (1.0,))) == "tcpf/demo/3/pace"
     assert k("demo", 300, Event(EventLevel.INFO, "x")) == "tcpf/demo/mission/event"
     assert k("demo", 3, MavlinkFrame(3, Direction.DOWN, b"\xfd")) == "tcpf/demo/3/mavlink/down"
     assert k("demo", 300, MavlinkFrame(3, Direction.UP, b"\xfd")) == "tcpf/demo/3/mavlink/up"
@@ -478,6 +540,7 @@ def test_data_keys_follow_the_layout() -> None:
         (4, MavlinkFrame(3, Direction.DOWN, b"\xfd")),  # another vehicle's downlink
         (3, MavlinkFrame(3, Direction.UP, b"\xfd")),  # uplink from a vehicle
         (300, Command.arm()),  # commands are queries
+        (300, Pace((0.0,), (1.0,))),  # only vehicles fly a pace profile
     ]:
         with pytest.raises(ValueError):
             k("demo", sender, body)
@@ -489,6 +552,8 @@ def test_data_keys_follow_the_layout() -> None:
         ("tcpf/demo/3/coord", (3, "coord")),
         ("tcpf/demo/255/mavlink/up", (255, "mavlink/up")),
         ("tcpf/demo/mission/event", (None, "event")),
+        ("tcpf/demo/3/pace", (3, "pace")),
+        ("tcpf/demo/mission/pace", None),
         ("tcpf/demo/03/coord", None),
         ("tcpf/demo/0/coord", None),
         ("tcpf/demo/256/coord", None),
@@ -521,6 +586,11 @@ def test_route_rules() -> None:
     assert rp(3, "mavlink/down", h(3), down) is None
     assert rp(3, "mavlink/down", h(3), up)[0] is DropReason.FOREIGN_KEY
     assert rp(3, "mavlink/down", h(300), down)[0] is DropReason.SPOOFED_SENDER
+    pace = Pace((0.0,), (1.0,))
+    assert rp(3, "pace", h(3), pace) is None
+    assert rp(3, "pace", h(4), pace)[0] is DropReason.SPOOFED_SENDER
+    assert rp(3, "coord", h(3), pace)[0] is DropReason.FOREIGN_KEY
+    assert rp(3, "pace", h(3), Coord(0.0, 1.0))[0] is DropReason.FOREIGN_KEY
 
 
 # --------------------------------------------------------------------------------------------
