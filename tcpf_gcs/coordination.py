@@ -184,6 +184,18 @@ class PaceProfile:
         rs = [r for _, r in keep] + [start_rate, rate]
         return PaceProfile(tuple(ts), tuple(rs))
 
+    def tail(self, max_knots: int) -> PaceProfile:
+        """This profile in at most ``max_knots`` (≥ 2) knots: the last ``max_knots − 1`` knots,
+        after a constant γ̇_d from 0 s to the first of them. γ̇_d(t) is unchanged from the
+        first kept knot on (the profile itself when it has few enough knots)."""
+        if len(self.knots_t_s) <= max_knots:
+            return self
+        if max_knots < 2:
+            raise ValueError(f"max_knots must be >= 2, got {max_knots}")
+        ts = self.knots_t_s[-(max_knots - 1) :]
+        rs = self.knots_rate[-(max_knots - 1) :]
+        return PaceProfile((0.0, *ts), (rs[0], *rs))
+
     def rate(self, t_s: float) -> float:
         """γ̇_d(t)."""
         ts, rs = self.knots_t_s, self.knots_rate

@@ -6,16 +6,19 @@ the coordination law and the link schedule applied on receive — and steps them
 deterministically, faster than real time:
 
 * physics at ``physics_hz`` (400 Hz) for every vehicle;
-* every agent ticks at ``coord_rate_hz`` (100 Hz), in vehicle order; the γ messages published
-  during a round of ticks are delivered after the round (:class:`InProcessBus`), so every agent
-  sees its neighbours' samples of the previous tick, in every round;
+* every agent ticks at ``coord_rate_hz`` (100 Hz), in vehicle order; the messages published
+  during a round of ticks (γ, pace profiles, events) are delivered after the round
+  (:class:`InProcessBus`), so every agent sees its neighbours' samples of the previous tick, in
+  every round;
 * agents talk to their vehicles through :class:`~tcpf_gcs.agent.direct_link.DirectLink` and to
   the "GCS" (this harness) through the same commands the real GCS sends (PREPARE, START).
 
 Vehicles start hovering at their mission start points (the SITL harness flies there after a
 real takeoff); the harness then sends PREPARE, waits for every agent to be READY, announces
 mission time 0 shortly ahead, and runs until every vehicle has arrived plus a margin. The run
-directory has the layout of a SITL run (``docs/user-guide.md``).
+directory has the layout of a SITL run (``docs/user-guide.md``). An agent can be killed and a
+fresh one started in its place mid-flight (:meth:`LockstepHarness.kill_agent`,
+:meth:`LockstepHarness.start_agent`), as a restarted agent process.
 """
 
 from __future__ import annotations
@@ -102,6 +105,14 @@ class InProcessBus:
 
     def on(self, kind: type, handler: Callable[[Any], None]) -> None:
         self._handlers[kind].append(handler)
+
+    def forget(self, owner: object, sender_id: int) -> None:
+        """Deliver nothing more to ``owner``'s handlers (bound methods of a stopped agent),
+        serve no more commands for ``sender_id`` and withdraw its liveliness."""
+        for kind, hs in self._handlers.items():
+            self._handlers[kind] = [h for h in hs if getattr(h, "__self__", None) is not owner]
+        self._servers.pop(sender_id, None)
+        self.alive.discard(sender_id)
 
     def serve_commands(self, vehicle_id: int, handler: Callable[[Any], Any]) -> None:
         self._servers[vehicle_id] = handler
@@ -198,6 +209,8 @@ class LockstepHarness:
         self.links: dict[int, DirectLink] = {}
         """Each agent's link to its vehicle (cut one with ``links[v].connected = False``)."""
         self.agents: dict[int, Agent] = {}
+        """The running agents (a killed one is absent until a new one is started)."""
+        self._run_dir = run_dir
         origin = scenario.mission.origin.geodetic
         for vid in scenario.vehicle_ids:
             v = SimVehicle.from_scenario(
@@ -210,13 +223,7 @@ class LockstepHarness:
             ned = FrameMap(origin, v.ekf_origin).point_to_ned(agent_probe_start)
             v.reset_hovering(ned, yaw_rad=math.radians(cfg.yaw_deg), mode=FlightMode.AUTO_LOITER)
             self.vehicles[vid] = v
-            log = (
-                FlightLog(run_dir / "vehicles" / str(vid), refresh_summary=False)
-                if run_dir is not None
-                else None
-            )
-            self.links[vid] = DirectLink(v)
-            self.agents[vid] = Agent(scenario, vid, self.links[vid], self.bus, self.clock, log=log)
+            self.start_agent(vid)
         self._k = 0
         self.timing = RoundTiming(per_round=[] if keep_rounds else None)
 
@@ -232,7 +239,9 @@ class LockstepHarness:
         t1 = time.perf_counter()
         agents = self.agents
         for vid in self.scenario.vehicle_ids:
-            agents[vid].tick()
+            agent = agents.get(vid)
+            if agent is not None:  # None: killed (kill_agent)
+                agent.tick()
         t2 = time.perf_counter()
         self.bus.flush()
         t3 = time.perf_counter()
@@ -244,6 +253,30 @@ class LockstepHarness:
         tm.bus_s += t3 - t2
         if tm.per_round is not None:
             tm.per_round.append((t1 - t0, t2 - t1, t3 - t2))
+
+    def kill_agent(self, vid: int) -> None:
+        """Stop vehicle ``vid``'s agent as if its process were killed: it ticks no more and
+        receives nothing, its log is closed; the vehicle flies on by itself (its offboard-loss
+        failsafe holds it)."""
+        agent = self.agents.pop(vid)
+        self.bus.forget(agent, vid)
+        agent.close()
+
+    def start_agent(self, vid: int) -> Agent:
+        """Start a fresh agent for vehicle ``vid`` with a new link to its vehicle (a restarted
+        agent process: it knows the scenario and nothing else; its log is appended to the
+        vehicle's). Started mid-flight, it rejoins the running mission by itself."""
+        if vid in self.agents:
+            raise ValueError(f"vehicle {vid}'s agent is running: kill it first")
+        log = (
+            FlightLog(self._run_dir / "vehicles" / str(vid), refresh_summary=False)
+            if self._run_dir is not None
+            else None
+        )
+        self.links[vid] = DirectLink(self.vehicles[vid])
+        agent = Agent(self.scenario, vid, self.links[vid], self.bus, self.clock, log=log)
+        self.agents[vid] = agent
+        return agent
 
     def command_all(self, make: Callable[[], Command], timeout_s: float) -> dict[int, Reply]:
         """Send a command to every agent and step until all replied (bounded in sim time)."""

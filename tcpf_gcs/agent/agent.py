@@ -8,7 +8,7 @@ An :class:`Agent` composes
 * the coordination law with the link schedule applied on receive
   (:mod:`tcpf_gcs.agent.coordinator`),
 * a transport (a Zenoh :class:`~tcpf_gcs.zenoh_transport.FleetSession`, or the lockstep
-  harness's in-process bus) for γ, telemetry and GCS commands,
+  harness's in-process bus) for γ, telemetry, the pace profile and GCS commands,
 
 and advances them one :meth:`Agent.tick` at a time (``coord_rate_hz``) from an injected
 :class:`~tcpf_gcs.clock.Clock`. Nothing in it blocks: GCS commands arrive from transport threads
@@ -22,6 +22,11 @@ shared). HOLD, LAND, RTL and ABORT hand the vehicle over to its autopilot (HANDE
 autopilot leaves OFFBOARD after the MAVLink link was down or the agent's own setpoint stream
 stalled (its offboard-loss failsafe), the agent asks for OFFBOARD again once the link is back;
 any other mode change is someone else's decision (a pilot, a GCS) and the agent hands over.
+
+Every agent publishes the γ̇_d profile it flies (:class:`~tcpf_gcs.wire.Pace`: the scenario's,
+changed by the PACE commands it accepted) once a second and at once when it accepts a PACE; an
+agent restarted mid-flight takes up the newest profile its peers publish when it rejoins (a
+running agent never adopts a peer's profile: the GCS's PACE commands decide).
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ from tcpf_gcs.scenario import Scenario
 from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
 from tcpf_gcs.trajectories import Trajectory
 from tcpf_gcs.wire import (
+    MAX_PACE_KNOTS,
     AgentPhase,
     Command,
     CommandCode,
@@ -67,6 +73,7 @@ from tcpf_gcs.wire import (
     LandedState,
     LinkCounters,
     LinkState,
+    Pace,
     Reply,
     ReplyStatus,
     Telemetry,
@@ -85,6 +92,23 @@ _SAME_START_NS = 50_000_000
 
 _REJOIN_SAMPLES = 5
 """Neighbour samples (within the last second) a restarted agent needs to rejoin a mission."""
+
+_PACE_EVERY_S = 1.0
+"""Period of an agent's pace-profile publication (it also publishes at once on a PACE)."""
+
+_PACE_NEWCOMER_S = 1.5 * _PACE_EVERY_S
+"""A peer's pace profile after this long without one is a new or restarted peer's."""
+
+_PACE_FRESH_S = 3.0
+"""A peer's pace profile heard within this long is a live peer's."""
+
+_PACE_WAIT_S = 2.5
+"""How long a rejoining agent waits for a peer's pace profile (2.5 publication periods) before
+it takes up the mission with its own."""
+
+_PACE_BEHIND_S = 2.0
+"""A peer's newer, different profile whose change is older than this is one this agent missed
+(younger: the same PACE on its way to this agent too)."""
 
 _SUMMARY_EVERY = 200
 """Ticks between refreshes of the summary kept for ``summary.json``."""
@@ -204,6 +228,22 @@ class Agent:
         self._sp_text_of: object = _NO_SETPOINT  # the setpoint _sp_text was formatted for
         self._sp_text = ""
         self.pace: PaceProfile = scenario.mission.pace_profile
+        self.pace_changes = 0
+        """GCS pace changes embodied in :attr:`pace` (accepted, or taken up at a rejoin)."""
+        self.pace_changed_utc_ns = 0
+        """When the latest of them was accepted (UTC ns; 0: none): the profile's revision."""
+        self.pace_adopted_from: int | None = None
+        """The peer whose pace profile a rejoin took up (None: none)."""
+        self.pace_behind = 0
+        """Pace messages heard from peers flying a newer, different profile (one this agent
+        missed while running; counted and reported once, never adopted)."""
+        self._pace_msg: Pace | None = None  # the Pace message of self.pace (None: to build)
+        self._pace_every = max(1, round(self.config.coord_rate_hz * _PACE_EVERY_S))
+        self._pace_due = False  # publish the profile at this tick (a PACE was accepted)
+        self._pace_inbox: collections.deque[tuple[int, Pace, float]] = collections.deque()
+        self._peer_pace: dict[int, tuple[float, Pace]] = {}  # sender -> (received_s, profile)
+        self._behind_reported: set[tuple[tuple[float, ...], tuple[float, ...]]] = set()
+        self._rejoin_ready_since: float | None = None
         net = scenario.network
         overrides = {
             lk.edge[1]: LinkSettings(
@@ -261,6 +301,7 @@ class Agent:
         self._pd_enu = (math.nan, math.nan, math.nan)
         self._events: list[tuple[EventLevel, str]] = []
         transport.on(Coord, self._on_coord)
+        transport.on(Pace, self._on_pace)
         transport.serve_commands(vehicle_id, self._on_command)
         transport.declare_alive(vehicle_id)
 
@@ -275,6 +316,12 @@ class Agent:
         self._inbox.append(
             (h.sender_id, body.gamma, body.gamma_dot, h.mission_time_s, received.received_s)
         )
+
+    def _on_pace(self, received: Any) -> None:
+        """A peer's pace profile (from a transport thread: only append to the inbox)."""
+        sender = received.header.sender_id
+        if sender != self.vehicle_id:
+            self._pace_inbox.append((sender, received.body, received.received_s))
 
     def _on_command(self, received: Any) -> Future[Reply]:
         """A GCS command (from a transport thread): queued, answered by a later tick."""
@@ -334,6 +381,8 @@ class Agent:
         mission_t = math.nan if t0_ns is None else (wall_now - t0_ns) / 1e9
         self._update_vehicle(st, link_ok, now)
         self._drain_inbox(now, wall_now, mission_t)
+        if self._pace_inbox:
+            self._drain_pace(wall_now)
         self._process_commands(st, mission_t)
         if self._airborne_at_boot is None and st is not None and link_ok:
             self._airborne_at_boot = st.armed and st.landed_state == int(LandedState.IN_AIR)
@@ -367,6 +416,8 @@ class Agent:
             self._send_setpoint(st, now)
         if self._tick % self._telemetry_every == 0:
             self._publish_telemetry(st, link_ok, mission_t)
+        if self._pace_due or self._tick % self._pace_every == 0:
+            self._publish_pace(mission_t)
         if self._events:
             self._flush_events(mission_t)
         if self.log is not None:
@@ -429,6 +480,12 @@ class Agent:
         recent = [h for h in self._heard if wall - h[0] <= 1_000_000_000 and h[1] >= 0.0]
         if len(recent) < _REJOIN_SAMPLES:
             return
+        if self._rejoin_ready_since is None:
+            self._rejoin_ready_since = now
+        peer = self._newest_peer_pace(now)
+        if peer is None and now - self._rejoin_ready_since < _PACE_WAIT_S:
+            return  # the peers publish their pace profiles once a second: wait for one
+        pace_note = self._take_up_pace(peer)
         t0 = int(statistics.median(h[0] - round(h[1] * 1e9) for h in recent))
         t_now = (wall - t0) / 1e9
         latest: dict[int, tuple[float, float, float]] = {}
@@ -447,8 +504,33 @@ class Agent:
         self._event(
             EventLevel.WARNING,
             f"rejoined the mission at mission time {t_now:.2f} s with γ = {g_me:.2f} s "
-            f"(neighbours' γ {g_nb:.2f} s), {dist:.2f} m from the trajectory",
+            f"(neighbours' γ {g_nb:.2f} s), {dist:.2f} m from the trajectory; {pace_note}",
         )
+
+    def _newest_peer_pace(self, now: float) -> tuple[int, Pace] | None:
+        """The newest pace profile heard from a live peer (ties: the lowest id), or None."""
+        best: tuple[int, Pace] | None = None
+        for j, (rx_s, msg) in sorted(self._peer_pace.items()):
+            if now - rx_s <= _PACE_FRESH_S and (best is None or msg.newer_than(best[1])):
+                best = (j, msg)
+        return best
+
+    def _take_up_pace(self, peer: tuple[int, Pace] | None) -> str:
+        """At a rejoin: fly ``peer``'s pace profile if it is newer than this agent's own (the
+        scenario's, unless a PACE was accepted since the start); say which in the event."""
+        own = "the scenario's" if self.pace_changes == 0 else "its own"
+        if peer is None:
+            return f"γ̇_d: {own} profile (no peer's pace profile heard in {_PACE_WAIT_S:g} s)"
+        j, msg = peer
+        if not msg.newer_than(self._own_pace_message()):
+            return f"γ̇_d: {own} profile, as new as any peer's"
+        self.pace = PaceProfile(msg.knots_t_s, msg.knots_rate)
+        self.pace_changes, self.pace_changed_utc_ns = msg.changes, msg.changed_utc_ns
+        self.pace_adopted_from = j
+        self._pace_msg = None
+        self._pace_due = True
+        n = msg.changes
+        return f"γ̇_d: the profile of vehicle {j} ({n} GCS pace change{'s' * (n != 1)})"
 
     def _suspend(self, mission_t: float) -> None:
         """The vehicle is unreachable: stop integrating and sharing γ (neighbours then drop
@@ -811,7 +893,12 @@ class Agent:
                 f"pace change at {at:.3f} s is in the past (mission time {mission_t:.3f} s)",
             )
             return
+        at = max(at, 0.0)  # a profile starts at mission time 0 (before it: the mission's start)
         self.pace = self.pace.with_change(at, rate)
+        self.pace_changes = min(self.pace_changes + 1, 0xFFFF_FFFF)
+        self.pace_changed_utc_ns = max(1, self.clock.wall_ns())
+        self._pace_msg = None
+        self._pace_due = True  # tell the peers at once (a restarted one takes it up)
         if self.coordinator is not None:
             self.coordinator.pace = self.pace
         self._reply(p, ReplyStatus.OK, f"γ̇_d = {rate:g} from mission time {at:.3f} s")
@@ -829,6 +916,54 @@ class Agent:
                 mission_time_s=mission_t,
             )
         self._events.clear()
+
+    def _own_pace_message(self) -> Pace:
+        """The :class:`Pace` message of the profile this agent flies (built once per profile;
+        a profile of more than ``MAX_PACE_KNOTS`` knots goes out as its recent knots)."""
+        msg = self._pace_msg
+        if msg is None:
+            prof = self.pace.tail(MAX_PACE_KNOTS)
+            msg = self._pace_msg = Pace(
+                tuple(float(t) for t in prof.knots_t_s),
+                tuple(float(r) for r in prof.knots_rate),
+                self.pace_changes,
+                self.pace_changed_utc_ns,
+            )
+        return msg
+
+    def _publish_pace(self, mission_t: float) -> None:
+        self._pace_due = False
+        self.transport.publish(self.vehicle_id, self._own_pace_message(), mission_time_s=mission_t)
+
+    def _drain_pace(self, wall_now: int) -> None:
+        """Keep each peer's latest profile (for a rejoin); answer an older profile, or one of
+        a new or restarted peer (silent for 1.5 periods), with this agent's at once (a
+        restarted agent waits for it to rejoin); while in a mission, count (and report once
+        per profile) a newer, different one this agent missed: never adopted."""
+        inbox = self._pace_inbox
+        while inbox:
+            sender, msg, rx_s = inbox.popleft()
+            prev = self._peer_pace.get(sender)
+            self._peer_pace[sender] = (rx_s, msg)
+            own = self._own_pace_message()
+            if prev is None or rx_s - prev[0] > _PACE_NEWCOMER_S or own.newer_than(msg):
+                self._pace_due = True
+            if self.t0_ns is None:
+                continue
+            knots = (msg.knots_t_s, msg.knots_rate)
+            if (
+                msg.newer_than(own)
+                and knots != (own.knots_t_s, own.knots_rate)
+                and wall_now - msg.changed_utc_ns > _PACE_BEHIND_S * 1e9
+            ):
+                self.pace_behind += 1
+                if knots not in self._behind_reported:
+                    self._behind_reported.add(knots)
+                    self._event(
+                        EventLevel.WARNING,
+                        f"vehicle {sender} flies a newer pace profile ({msg.changes} GCS pace "
+                        f"changes) than this one: not taken up (PACE commands decide)",
+                    )
 
     def link_counters(self) -> tuple[LinkCounters, ...]:
         """Per-neighbour counters of the incoming links (for telemetry and the log)."""
@@ -989,6 +1124,14 @@ class Agent:
                 for j, s in sorted(self.emulator.stats.items())
             },
             "controller": self.config.controller,
+            "pace": {
+                "knots_t_s": list(self.pace.knots_t_s),
+                "knots_rate": list(self.pace.knots_rate),
+                "changes": self.pace_changes,
+                "changed_utc_ns": self.pace_changed_utc_ns,
+                "adopted_from": self.pace_adopted_from,
+                "behind": self.pace_behind,
+            },
         }
 
     def close(self, extra: dict[str, Any] | None = None) -> None:

@@ -30,11 +30,12 @@ __all__ = ["AgentHost", "LoopStats", "coord_receive_patterns"]
 
 def coord_receive_patterns(scenario: Scenario, vehicle_ids: list[int]) -> tuple[str, ...]:
     """Zenoh key patterns (relative to ``tcpf/<fleet>/``) an agent process must receive: the
-    γ of every in-neighbour of its vehicles over the whole schedule, nothing else."""
+    γ of every in-neighbour of its vehicles over the whole schedule, and every vehicle's pace
+    profile (``*/pace``, 1 Hz each: what a restarted agent takes up), nothing else."""
     sources: set[int] = set()
     for v in vehicle_ids:
         sources |= scenario.schedule.in_neighbours[v]
-    return tuple(f"{j}/coord" for j in sorted(sources))
+    return (*(f"{j}/coord" for j in sorted(sources)), "*/pace")
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""An agent killed mid-mission and restarted rejoins from its vehicle and its neighbours."""
+"""An agent killed mid-mission and restarted rejoins from its vehicle and its neighbours, and
+takes up the pace change the GCS announced while it was down."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from tcpf_gcs.wire import AgentPhase, Command, LandedState
 pytestmark = pytest.mark.slow
 
 VICTIM, KILL_AT_S = 2, 6.0
+PACE_RATE = 0.95  # announced while the victim is down (the scenario's: 1.0, then 0.9 at 15.3 s)
 
 
 def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
@@ -50,6 +52,9 @@ def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
         old = L.supervisor.processes[name].pid
         os.kill(old, signal.SIGKILL)
         wait_until(lambda: L.supervisor.processes[name].popen.poll() is not None, 5, "agent dead")
+        others = [v for v in ids if v != VICTIM]
+        pace_at = (time.time_ns() - t0) / 1e9 + 0.5
+        assert_replies_ok(s.command(others, Command.pace(PACE_RATE, pace_at), timeout_s=2.0))
         L.supervisor.restart(name)
         wait_until(lambda: VICTIM in s.alive(), 20, "agent back")
         wait_until(
@@ -70,10 +75,14 @@ def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
         assert_all_down(L)
     events = (L.run_dir / "gcs" / "events.csv").read_text()
     assert f"vehicle {VICTIM}: rejoined the mission" in events
-    arrivals = {}
+    assert "γ̇_d: the profile of vehicle" in events  # the pace change it missed, taken up
+    arrivals, paces = {}, {}
     for vid in ids:
         summary = json.loads((L.run_dir / "vehicles" / str(vid) / "summary.json").read_text())
         arrivals[vid] = summary["arrival_mission_s"]
+        paces[vid] = (summary["pace"]["knots_t_s"], summary["pace"]["knots_rate"])
+    assert all(p == paces[VICTIM] for p in paces.values()), paces  # one profile in the fleet
+    assert paces[VICTIM][1][-1] == PACE_RATE and 15.3 not in paces[VICTIM][0]
     assert max(arrivals.values()) - min(arrivals.values()) < 0.2, arrivals
     # No jump: the first setpoint of the restarted agent is where its vehicle was.
     with (L.run_dir / "vehicles" / str(VICTIM) / "flight.csv").open() as f:
@@ -89,3 +98,5 @@ def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
     e_first = float(first["e_pf_m"])
     assert e_first < 1.0, first
     assert math.isfinite(float(first["gamma"]))
+    # It flew the fleet's γ̇_d from its first row on (the scenario's would be 1.0, then 0.9).
+    assert {float(r["gamma_dot_d"]) for r in after} == {PACE_RATE}
