@@ -37,6 +37,13 @@ deterministic, so round k is the same work in every repeat, and the minimum filt
 rounds another job on the machine slowed down (a lower bound: what the work costs on a quiet
 machine).
 
+**Scheduling** (``--rt-priority N``): every fleet is flown twice, back to back, under the default
+time-sharing policy and with ``FleetOptions(rt_priority=N)`` (agents and the router's Zenoh
+threads under ``SCHED_FIFO`` N, the simulators at N − 10; the raw ping-pong during such a
+flight at N too). **Background load** (``--background-load K``): K CPU-bound processes (plain
+busy loops under the default policy, started after the quiet wait and stopped after the
+flight) stand for the rest of a companion computer's work, or for other jobs on a shared host.
+
 The machine is described in the output (cores, CPU model, Python) with the 1-minute load
 average sampled every 2 s during each part: on a shared 2-core machine, jitter and latency
 percentiles depend on what else runs. Each part first waits (bounded, ``--quiet-load``,
@@ -46,12 +53,16 @@ percentiles depend on what else runs. Each part first waits (bounded, ``--quiet-
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import statistics
+import subprocess
+import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from bench.bench_zenoh import bench_raw_rtt
@@ -186,16 +197,39 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks
 
 
-def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str, object]:
+@contextlib.contextmanager
+def background_load(processes: int) -> Iterator[None]:
+    """``processes`` CPU-bound busy loops (default policy) while the block runs; reaped."""
+    burners = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(processes)
+    ]
+    try:
+        yield
+    finally:
+        for b in burners:
+            b.kill()
+        for b in burners:
+            b.wait(10.0)
+
+
+def _scheduling(rt_priority: int | None) -> str:
+    return "normal" if rt_priority is None else f"SCHED_FIFO {rt_priority}"
+
+
+def fleet_run(
+    n: int, cohost_agents: bool, fly_s: float, out: Path, rt_priority: int | None = None
+) -> dict[str, object]:
     scenario = Path(SCENARIOS[n])
     plan = find_free_plan(n, start=4000, step=300)
-    run_dir = out / f"n{n}-{'cohost' if cohost_agents else 'process'}"
+    fifo = "" if rt_priority is None else "-fifo"
+    run_dir = out / f"n{n}-{'cohost' if cohost_agents else 'process'}{fifo}"
     opts = FleetOptions(
         port_offset=plan.offset,
         cohost_sims=True,
         cohost=cohost_agents,
         healthy_timeout_s=60.0,
         ready_timeout_s=60.0,
+        rt_priority=rt_priority,
     )
     L = FleetLauncher(scenario, run_dir, opts)
     cpu: dict[str, float] = {}
@@ -209,7 +243,8 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
         loaded: dict[str, float] = {}
 
         def raw_during_flight() -> None:
-            raw = bench_raw_rtt(find_free_plan(1, start=9000, step=50).zenoh(0))
+            port = find_free_plan(1, start=9000, step=50).zenoh(0)
+            raw = bench_raw_rtt(port, rt_priority)
             loaded.update(one_way_p50_ms=raw["p50_ms"] / 2, one_way_p99_ms=raw["p99_ms"] / 2)
 
         pinger = threading.Thread(target=raw_during_flight, daemon=True)
@@ -250,6 +285,7 @@ def fleet_run(n: int, cohost_agents: bool, fly_s: float, out: Path) -> dict[str,
     return {
         "n": n,
         "agents": "cohosted" if cohost_agents else "process per agent",
+        "scheduling": _scheduling(rt_priority),
         "bring_up_s": bring_up,
         "flight_window_s": t_window,
         "latency_p50_ms": statistics.median(lat_p50),
@@ -283,6 +319,18 @@ def main() -> None:
         help="before each part, wait for the 1-minute load average to fall below this",
     )
     parser.add_argument("--quiet-timeout-s", type=float, default=300.0, help="bound of each wait")
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        help="fly every fleet a second time with the agents under SCHED_FIFO at this priority",
+    )
+    parser.add_argument(
+        "--background-load",
+        type=int,
+        default=0,
+        metavar="K",
+        help="K CPU-bound busy processes during each fleet's flight (default 0)",
+    )
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -308,17 +356,22 @@ def main() -> None:
             "raw_one_way_p99_ms": raw["p99_ms"] / 2,
         }
         sizes = args.sizes or ([5] if args.quick else [5, 10, 20])
-        for n in sizes:
-            for cohost in (False, True):
-                name = f"sitl n={n} {'cohosted' if cohost else 'process per agent'}"
-                part(name)
-                try:
-                    runs.append(fleet_run(n, cohost, args.fly_s, out / "agent_runs"))
-                except Exception as exc:  # a fleet that did not fly: recorded, the rest goes on
-                    agents = "cohosted" if cohost else "process per agent"
-                    runs.append({"n": n, "agents": agents, "error": f"{type(exc).__name__}: {exc}"})
-                    print(f"{name}: failed: {exc}", flush=True)
-                _write(out, host, load.samples, waits, baseline, lockstep, runs)
+        variants = [None] if args.rt_priority is None else [None, args.rt_priority]
+        for n, cohost, prio in ((n, c, p) for n in sizes for c in (False, True) for p in variants):
+            agents = "cohosted" if cohost else "process per agent"
+            name = f"sitl n={n} {agents} {_scheduling(prio)}"
+            part(name)
+            try:
+                with background_load(args.background_load):
+                    runs.append(fleet_run(n, cohost, args.fly_s, out / "agent_runs", prio))
+            except Exception as exc:  # a fleet that did not fly: recorded, the rest goes on
+                err = f"{type(exc).__name__}: {exc}"
+                runs.append(
+                    {"n": n, "agents": agents, "scheduling": _scheduling(prio), "error": err}
+                )
+                print(f"{name}: failed: {exc}", flush=True)
+            runs[-1]["background_load"] = args.background_load
+            _write(out, host, load.samples, waits, baseline, lockstep, runs)
     loads = load.summary()
 
     print(
@@ -357,18 +410,20 @@ def main() -> None:
             f"p99 {baseline['raw_one_way_p99_ms']:.3f} ms"
         )
         print(
-            f"{'n':>3} {'agents':<18} {'lat p50':>8} {'lat p99':>8} {'p99/raw':>8} "
+            f"{'n':>3} {'agents':<18} {'scheduling':<13} {'lat p50':>8} {'lat p99':>8} "
+            f"{'p99/raw':>8} "
             f"{'use p99':>8} {'jitter p99':>10} {'missed':>6} {'CPU/agent':>9} {'tick':>7} "
             f"{'bring-up':>8}"
         )
     for r in runs:
         if "error" in r:
-            print(f"{r['n']:>3} {r['agents']:<18} did not fly: {r['error']}")
+            print(f"{r['n']:>3} {r['agents']:<18} {r['scheduling']:<13} did not fly: {r['error']}")
             continue
         ratio = r["latency_p99_ms"] / baseline["raw_one_way_p99_ms"]
         loaded = r["raw_during_flight"]
         print(
-            f"{r['n']:>3} {r['agents']:<18} {r['latency_p50_ms']:8.3f} {r['latency_p99_ms']:8.3f} "
+            f"{r['n']:>3} {r['agents']:<18} {r['scheduling']:<13} "
+            f"{r['latency_p50_ms']:8.3f} {r['latency_p99_ms']:8.3f} "
             f"{ratio:8.1f} {r['age_at_use_p99_ms']:8.2f} {r['loop_lateness_p99_ms']:10.2f} "
             f"{r['loop_missed_periods']:6d} {100 * r['cpu_per_agent_core_share']:8.1f}% "
             f"{r['tick_mean_us']:5.0f}µs {r['bring_up_s']:7.1f}s  raw during the flight: "

@@ -40,6 +40,7 @@ from typing import Any
 import zenoh
 
 from tcpf_gcs.ports import find_free_plan
+from tcpf_gcs.realtime import restore, set_thread_fifo
 from tcpf_gcs.wire import Coord, Header, decode, encode, fleet_tag
 from tcpf_gcs.zenoh_transport import FleetSession, Received, ZenohSettings
 
@@ -57,7 +58,9 @@ OUT = Path("out/bench/zenoh.json")
 # Round trip
 
 
-def _raw_echo(port: int, conn: Connection) -> None:
+def _raw_echo(port: int, rt_priority: int | None, conn: Connection) -> None:
+    if rt_priority is not None:  # before the session: Zenoh's threads inherit it
+        set_thread_fifo(rt_priority)
     session = zenoh.open(ZenohSettings.loopback_router(port).zenoh_config())
     sub = session.declare_subscriber("bench/ping")
     pub = session.declare_publisher("bench/pong", express=True)
@@ -135,9 +138,15 @@ def _reap(proc: mp.Process) -> None:
         proc.join(5.0)
 
 
-def bench_raw_rtt(port: int) -> dict[str, float]:
-    """Plain Zenoh ping-pong: the baseline."""
-    proc, _ = _start(_raw_echo, port)
+def bench_raw_rtt(port: int, rt_priority: int | None = None) -> dict[str, float]:
+    """Plain Zenoh ping-pong: the baseline.
+
+    With ``rt_priority`` the echoing process and the pinging thread run under ``SCHED_FIFO``
+    (the pinging process's Zenoh threads are as they are: for a baseline of real-time agents,
+    ping from a process whose Zenoh runtime is real-time too, e.g. a launcher's).
+    """
+    proc, _ = _start(_raw_echo, port, rt_priority)
+    before = None if rt_priority is None else set_thread_fifo(rt_priority)
     try:
         session = zenoh.open(ZenohSettings.loopback_client(port).zenoh_config())
         sub = session.declare_subscriber("bench/pong")
@@ -152,6 +161,8 @@ def bench_raw_rtt(port: int) -> dict[str, float]:
         pub.put(b"stop")
         session.close()
     finally:
+        if before is not None:
+            restore([before])
         _reap(proc)
     return _percentiles(rtts)
 

@@ -38,6 +38,7 @@ from sim_vehicles.runner import VehicleHost
 from sim_vehicles.vehicle import SimVehicle
 from tcpf_gcs.config import ConfigError
 from tcpf_gcs.ports import PortPlan
+from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
 from tcpf_gcs.scenario import Scenario, load_scenario
 
 __all__ = ["build_parser", "main"]
@@ -105,6 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="rigid-body integration of co-hosted vehicles (default: scalar, faster here)",
     )
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_rt_priority_argument(p, "the simulation loop")
     return p
 
 
@@ -152,6 +154,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicles = _build_vehicles(args, scenario)
     except (ConfigError, KeyError, ValueError, OSError) as exc:
         return _fail(str(exc).strip("'\""))
+    if args.rt_priority is not None:
+        try:
+            set_thread_fifo(args.rt_priority)
+        except RealtimeError as exc:
+            print(f"{PREFIX}: error: {exc}", file=sys.stderr)
+            return 1
 
     plan = PortPlan(offset=args.port_offset)
     endpoints: list[MavlinkEndpoint] = []

@@ -24,6 +24,7 @@ from tcpf_gcs.agent.runtime import AgentHost, coord_receive_patterns
 from tcpf_gcs.clock import SystemClock
 from tcpf_gcs.config import ConfigError
 from tcpf_gcs.ports import PortInUseError, PortPlan
+from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
 from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["main"]
@@ -65,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="never relay the vehicle's MAVLink to `tcpf-gcs bridge` (default: relay on demand)",
     )
+    add_rt_priority_argument(p, "the agent loop and its Zenoh threads")
     return p
 
 
@@ -113,6 +115,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"tcpf-agent: error: {exc}", file=sys.stderr)
         return 2
 
+    if args.rt_priority is not None:
+        # Before the Zenoh session: its runtime threads, created with it, inherit the policy.
+        try:
+            set_thread_fifo(args.rt_priority)
+        except RealtimeError as exc:
+            print(f"tcpf-agent: error: {exc}", file=sys.stderr)
+            return 1
     clock = SystemClock()
     log_dir = Path(args.log_dir) if args.log_dir else None
     links: dict[int, VehicleLink] = {}

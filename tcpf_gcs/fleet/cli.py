@@ -2,8 +2,10 @@
 
     tcpf-fleet up SCENARIO [--cohost] [--external URL ...] [--port-offset K] [--run-dir D]
         [--signing-key-file KEY] [--zenoh-credentials-file F --zenoh-user U --zenoh-password-file P]
+        [--rt-priority N]
     tcpf-fleet down FLEET_OR_SCENARIO
     tcpf-fleet router --listen tcp/ADDR:PORT [...] [--zenoh-config F] [--zenoh-credentials-file F]
+        [--rt-priority N]
 
 ``up`` runs in the foreground: it prints the fleet's state, reports any child that exits (by
 name, with its exit status; ``--restart`` starts it again) and tears everything down on Ctrl-C,
@@ -31,6 +33,7 @@ from pathlib import Path
 from tcpf_gcs.config import ConfigError
 from tcpf_gcs.fleet.launcher import FleetError, FleetLauncher, FleetOptions
 from tcpf_gcs.ports import PortInUseError
+from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
 from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["main"]
@@ -67,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--zenoh-user", help="the agents' Zenoh user (with --zenoh-password-file)")
     up.add_argument("--zenoh-password-file", type=Path, help="file holding that user's password")
     up.add_argument("--state-dir", type=Path, default=STATE_DIR)
+    add_rt_priority_argument(
+        up, "the agents and the router's Zenoh threads (the simulators at N - 10, at least 1)"
+    )
     down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
     down.add_argument("--state-dir", type=Path, default=STATE_DIR)
@@ -87,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="admit only the user:password lines of this file",
     )
+    add_rt_priority_argument(router, "the router's threads")
     return p
 
 
@@ -106,6 +113,7 @@ def _up(args: argparse.Namespace) -> int:
             zenoh_user=args.zenoh_user,
             zenoh_password_file=args.zenoh_password_file,
             restart=args.restart,
+            rt_priority=args.rt_priority,
         )
         fleet = load_scenario(args.scenario).mission.fleet
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -202,11 +210,13 @@ def _router(args: argparse.Namespace) -> int:
         )
         if args.zenoh_config is not None:
             settings = ZenohSettings.from_file(args.zenoh_config, base=settings)
+        if args.rt_priority is not None:  # the router's threads, created next, inherit it
+            set_thread_fifo(args.rt_priority)
         router = ZenohRouter(settings)
     except (ConfigError, ValueError) as exc:
         print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
         return 2
-    except TransportError as exc:
+    except (TransportError, RealtimeError) as exc:
         print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
         return 1
     stop = threading.Event()

@@ -15,6 +15,9 @@
    link OK, position known), supervises the children (a crash is reported by name and
    optionally restarted) and tears everything down, in order, leaving no process and no port.
 
+With ``rt_priority`` the agents, the simulators and the router's Zenoh threads run under
+``SCHED_FIFO`` (:mod:`tcpf_gcs.realtime`; the launcher's own Python thread does not).
+
 The run directory receives the scenario copy, ``run.json``, every child's log
 (``processes/*.log``) and the agents' flight logs (``vehicles/<id>/``).
 """
@@ -36,10 +39,12 @@ from pathlib import Path
 from tcpf_gcs.clock import Clock, SystemClock
 from tcpf_gcs.fleet.supervisor import ChildExit, ManagedProcess, Supervisor
 from tcpf_gcs.ports import PortPlan, check_free
+from tcpf_gcs.realtime import RealtimeError, ThreadPolicy, check_priority, restore, set_threads_fifo
 from tcpf_gcs.scenario import Scenario, load_scenario
 
 __all__ = ["FleetError", "FleetLauncher", "FleetOptions", "VehicleHealth"]
 
+_FIFO = getattr(os, "SCHED_FIFO", 1)
 SIM_READY = r"tcpf-sim-vehicle ready sysid="
 AGENT_READY = r"tcpf-agent: vehicle \d+ ready"
 
@@ -78,6 +83,16 @@ class FleetOptions:
     """Bound on every vehicle reporting healthy over Zenoh, s."""
     python: str = sys.executable
     """Interpreter for the children."""
+    rt_priority: int | None = None
+    """``SCHED_FIFO`` priority (1–99) of the agents' loops and Zenoh threads and of the router's
+    Zenoh threads; the simulators run at :attr:`sim_rt_priority`, below it, so that an agent
+    preempts a simulator catching up. None: the default time-sharing policy. Needs root,
+    ``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` (docs/deployment.md § Real-time scheduling)."""
+
+    @property
+    def sim_rt_priority(self) -> int | None:
+        """The simulators' ``SCHED_FIFO`` priority: ``rt_priority − 10``, at least 1."""
+        return None if self.rt_priority is None else max(1, self.rt_priority - 10)
 
 
 @dataclass
@@ -126,6 +141,11 @@ class FleetLauncher:
             raise FleetError("zenoh_user and zenoh_password_file go together")
         if o.zenoh_credentials_file is not None and o.zenoh_user is None:
             raise FleetError("a router that requires credentials needs the agents' zenoh_user")
+        if o.rt_priority is not None:
+            try:
+                check_priority(o.rt_priority)
+            except (ValueError, RealtimeError) as exc:
+                raise FleetError(f"rt_priority: {exc}") from None
         self.plan = PortPlan(offset=self.options.port_offset)
         self.supervisor = Supervisor(self.run_dir / "processes", env={"OPENBLAS_NUM_THREADS": "1"})
         self.session = None
@@ -135,6 +155,7 @@ class FleetLauncher:
         self._lock = threading.Lock()
         self.exits: list[ChildExit] = []
         self.on_exit: list[Callable[[ChildExit], None]] = []
+        self._rt_before: dict[int, ThreadPolicy] = {}
 
     # ------------------------------------------------------------------ bring-up
 
@@ -164,6 +185,21 @@ class FleetLauncher:
         self.session.on(Telemetry, self._on_telemetry)
         self.session.on_join(lambda v: self._set_alive(v, True))
         self.session.on_leave(lambda v: self._set_alive(v, False))
+        self._router_realtime()
+
+    def _router_realtime(self) -> None:
+        """The router's Zenoh threads under ``SCHED_FIFO`` (again after bring-up: Zenoh adds
+        threads as sessions connect); their previous policies are restored by :meth:`down`."""
+        if self.options.rt_priority is None:
+            return
+        from tcpf_gcs.zenoh_transport import runtime_thread_ids
+
+        new = [t for t in runtime_thread_ids() if t not in self._rt_before]
+        try:
+            before = set_threads_fifo(new, self.options.rt_priority)
+        except RealtimeError as exc:
+            raise FleetError(f"fleet Zenoh router: {exc}") from None
+        self._rt_before.update((p.tid, p) for p in before)
 
     def _set_alive(self, vid: int, alive: bool) -> None:
         with self._lock:
@@ -182,10 +218,12 @@ class FleetLauncher:
             h.position_known = not math.isnan(body.position_enu_m[0])
             h.phase = int(body.phase)
 
-    def _common(self) -> list[str]:
+    def _common(self, rt_priority: int | None) -> list[str]:
         args = ["--scenario", str(self.scenario_path), "--port-offset", str(self.plan.offset)]
         if self.options.signing_key_file is not None:
             args += ["--signing-key-file", str(self.options.signing_key_file)]
+        if rt_priority is not None:
+            args += ["--rt-priority", str(rt_priority)]
         return args
 
     def _start_sims(self) -> list[tuple[ManagedProcess, int]]:
@@ -206,7 +244,7 @@ class FleetLauncher:
                 str(ids[0] - 1),
                 "--count",
                 str(len(ids)),
-                *self._common(),
+                *self._common(self.options.sim_rt_priority),
                 *params,
             ]
             started.append((self.supervisor.start("simulators", argv, ready=SIM_READY), len(ids)))
@@ -218,7 +256,7 @@ class FleetLauncher:
                     "sim_vehicles.cli",
                     "--instance",
                     str(vid - 1),
-                    *self._common(),
+                    *self._common(self.options.sim_rt_priority),
                     *params,
                 ]
                 p = self.supervisor.start(f"vehicle {vid} simulator", argv, ready=SIM_READY)
@@ -235,7 +273,7 @@ class FleetLauncher:
         ext = list(self.options.external)
         started = []
         if self.options.cohost:
-            argv = [py, "-m", "tcpf_gcs.agent.cli", *self._common(), *logs]
+            argv = [py, "-m", "tcpf_gcs.agent.cli", *self._common(self.options.rt_priority), *logs]
             for k, vid in enumerate(ids):
                 argv += ["--vehicle", str(vid)] + (["--mavlink", ext[k]] if ext else [])
             started.append((self.supervisor.start("agents", argv, ready=AGENT_READY), len(ids)))
@@ -245,7 +283,7 @@ class FleetLauncher:
                     py,
                     "-m",
                     "tcpf_gcs.agent.cli",
-                    *self._common(),
+                    *self._common(self.options.rt_priority),
                     *logs,
                     "--vehicle",
                     str(vid),
@@ -281,6 +319,7 @@ class FleetLauncher:
             self._wait_ready(sims, "simulated vehicles")
             self._wait_ready(agents, "coordination agents")
             self.wait_healthy(self.options.healthy_timeout_s)
+            self._router_realtime()
         except BaseException:
             self.down()
             raise
@@ -361,3 +400,24 @@ class FleetLauncher:
         if self.session is not None:
             self.session.close()
             self.session = None
+        self._router_time_shared()
+
+    def _router_time_shared(self) -> None:
+        """Zenoh's runtime outlives the router session: its threads go back to their policy
+        before :meth:`_router_realtime`; those it started since, which inherited the real-time
+        policy, to the policy the first ones had."""
+        if not self._rt_before:
+            return
+        from tcpf_gcs.zenoh_transport import runtime_thread_ids
+
+        usual = next(iter(self._rt_before.values()))  # recorded before any change
+        ours = (_FIFO, self.options.rt_priority)
+
+        def before(tid: int) -> ThreadPolicy:
+            p = self._rt_before.get(tid)
+            if p is None or (p.policy, p.priority) == ours:
+                return ThreadPolicy(tid, "", usual.policy, usual.priority)
+            return p
+
+        restore(before(t) for t in runtime_thread_ids())
+        self._rt_before.clear()
