@@ -20,7 +20,7 @@ The baseline, measured in the same run: a raw Zenoh ping-pong between two proces
 loopback router/client topology), one way = round trip / 2; once before the fleets (the
 machine as quiet as it gets) and once in every fleet run, during the flight, so that it shares
 the fleet's load (its ~0.5 s of back-to-back round trips also load the fleet for that time).
-A γ sample crosses two hops (agent → the launcher's router → agent), a ping one.
+A γ sample crosses two hops (agent → the fleet's router process → agent), a ping one.
 
 The lockstep harness's wall time for the paper mission (target ≤ 2 s), repeated
 (``--lockstep-repeats``, median reported), without logs (``run_lockstep(scenario)``, the target)

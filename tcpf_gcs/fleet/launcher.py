@@ -4,10 +4,14 @@
 
 1. ports come from one :class:`~tcpf_gcs.ports.PortPlan` and are checked free first (a taken
    port is a clear error naming it);
-2. the launcher's own process hosts the fleet's embedded Zenoh router (loopback only,
-   multicast off) — the rendezvous every agent and every ``tcpf-gcs`` joins as a client;
-   with ``zenoh_credentials_file`` it admits only sessions with a user/password of that file
-   (the agents get ``zenoh_user``/``zenoh_password_file``);
+2. a ``tcpf-fleet router`` child hosts the fleet's embedded Zenoh router (loopback only,
+   multicast off) — the rendezvous every agent, every ``tcpf-gcs`` and the launcher itself
+   join as clients; with ``zenoh_credentials_file`` it admits only sessions with a
+   user/password of that file (the agents and the launcher use ``zenoh_user``/
+   ``zenoh_password_file``). A process of its own, so that routing never waits for Python
+   (the launcher's health callbacks, a GCS in the same process): Zenoh hands samples to Python
+   callbacks through bounded queues, and a router that shared a process with a starved
+   Python thread stalled for seconds;
 3. one ``tcpf-sim-vehicle`` process per vehicle (or one co-hosting all, ``cohost``), unless
    ``external`` MAVLink URLs point the agents at vehicles already running (PX4 SITL, real);
 4. one ``tcpf-agent`` process per vehicle (or one co-hosting all);
@@ -15,8 +19,8 @@
    link OK, position known), supervises the children (a crash is reported by name and
    optionally restarted) and tears everything down, in order, leaving no process and no port.
 
-With ``rt_priority`` the agents, the simulators and the router's Zenoh threads run under
-``SCHED_FIFO`` (:mod:`tcpf_gcs.realtime`; the launcher's own Python thread does not).
+With ``rt_priority`` the agents, the simulators and the router run under ``SCHED_FIFO``
+(:mod:`tcpf_gcs.realtime`; the launcher itself does not).
 
 The run directory receives the scenario copy, ``run.json``, every child's log
 (``processes/*.log``) and the agents' flight logs (``vehicles/<id>/``).
@@ -39,12 +43,13 @@ from pathlib import Path
 from tcpf_gcs.clock import Clock, SystemClock
 from tcpf_gcs.fleet.supervisor import ChildExit, ManagedProcess, Supervisor
 from tcpf_gcs.ports import PortPlan, check_free
-from tcpf_gcs.realtime import RealtimeError, ThreadPolicy, check_priority, restore, set_threads_fifo
+from tcpf_gcs.realtime import RealtimeError, check_priority
 from tcpf_gcs.scenario import Scenario, load_scenario
 
 __all__ = ["FleetError", "FleetLauncher", "FleetOptions", "VehicleHealth"]
 
-_FIFO = getattr(os, "SCHED_FIFO", 1)
+ROUTER = "zenoh router"
+ROUTER_READY = r"tcpf-fleet: Zenoh router listening on"
 SIM_READY = r"tcpf-sim-vehicle ready sysid="
 AGENT_READY = r"tcpf-agent: vehicle \d+ ready"
 
@@ -84,8 +89,8 @@ class FleetOptions:
     python: str = sys.executable
     """Interpreter for the children."""
     rt_priority: int | None = None
-    """``SCHED_FIFO`` priority (1–99) of the agents' loops and Zenoh threads and of the router's
-    Zenoh threads; the simulators run at :attr:`sim_rt_priority`, below it, so that an agent
+    """``SCHED_FIFO`` priority (1–99) of the agents' loops and Zenoh threads and of the router
+    process; the simulators run at :attr:`sim_rt_priority`, below it, so that an agent
     preempts a simulator catching up. None: the default time-sharing policy. Needs root,
     ``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` (docs/deployment.md § Real-time scheduling)."""
 
@@ -155,7 +160,6 @@ class FleetLauncher:
         self._lock = threading.Lock()
         self.exits: list[ChildExit] = []
         self.on_exit: list[Callable[[ChildExit], None]] = []
-        self._rt_before: dict[int, ThreadPolicy] = {}
 
     # ------------------------------------------------------------------ bring-up
 
@@ -174,32 +178,29 @@ class FleetLauncher:
             ]
         check_free(udp, [(self.plan.zenoh(0), "fleet Zenoh router")])
 
-    def _open_router(self) -> None:
+    def _start_router(self) -> None:
+        """The router child, then the launcher's own client session (health, GCS commands)."""
         from tcpf_gcs.wire import Telemetry
         from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
 
-        settings = ZenohSettings.loopback_router(
-            self.plan.zenoh(0), credentials_file=self.options.zenoh_credentials_file
-        )
+        o = self.options
+        port = self.plan.zenoh(0)
+        argv = [o.python, "-m", "tcpf_gcs.fleet.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+        if o.zenoh_credentials_file is not None:
+            argv += ["--zenoh-credentials-file", str(o.zenoh_credentials_file)]
+        if o.rt_priority is not None:
+            argv += ["--rt-priority", str(o.rt_priority)]
+        router = self.supervisor.start(ROUTER, argv, ready=ROUTER_READY)
+        self._wait_ready([(router, 1)], "fleet Zenoh router")
+        settings = ZenohSettings.loopback_client(port, connect_timeout_s=o.ready_timeout_s)
+        if o.zenoh_user is not None:
+            assert o.zenoh_password_file is not None
+            password = Path(o.zenoh_password_file).read_text(encoding="utf-8").strip()
+            settings = settings.with_credentials(o.zenoh_user, password)
         self.session = FleetSession(self.fleet, settings, clock=self.clock.monotonic)
         self.session.on(Telemetry, self._on_telemetry)
         self.session.on_join(lambda v: self._set_alive(v, True))
         self.session.on_leave(lambda v: self._set_alive(v, False))
-        self._router_realtime()
-
-    def _router_realtime(self) -> None:
-        """The router's Zenoh threads under ``SCHED_FIFO`` (again after bring-up: Zenoh adds
-        threads as sessions connect); their previous policies are restored by :meth:`down`."""
-        if self.options.rt_priority is None:
-            return
-        from tcpf_gcs.zenoh_transport import runtime_thread_ids
-
-        new = [t for t in runtime_thread_ids() if t not in self._rt_before]
-        try:
-            before = set_threads_fifo(new, self.options.rt_priority)
-        except RealtimeError as exc:
-            raise FleetError(f"fleet Zenoh router: {exc}") from None
-        self._rt_before.update((p.tid, p) for p in before)
 
     def _set_alive(self, vid: int, alive: bool) -> None:
         with self._lock:
@@ -312,14 +313,13 @@ class FleetLauncher:
         self._check_ports()
         t_start = time.monotonic()
         try:
-            self._open_router()
+            self._start_router()
             # Start simulators and agents together: an agent waits for its vehicle's heartbeat.
             sims = [] if self.options.external else self._start_sims()
             agents = self._start_agents()
             self._wait_ready(sims, "simulated vehicles")
             self._wait_ready(agents, "coordination agents")
             self.wait_healthy(self.options.healthy_timeout_s)
-            self._router_realtime()
         except BaseException:
             self.down()
             raise
@@ -395,29 +395,12 @@ class FleetLauncher:
         return exited
 
     def down(self, timeout_s: float = 8.0) -> None:
-        """Stop agents first (they write their logs), then simulators; close the router."""
-        self.supervisor.stop_all(timeout_s, order=lambda n: 0 if "agent" in n else 1)
+        """Stop agents first (they write their logs), then simulators, the launcher's session
+        and last the router."""
+        order = lambda n: 0 if "agent" in n else 1  # noqa: E731
+        self.supervisor.stop_all(timeout_s, order=order, keep=(ROUTER,))
         if self.session is not None:
             self.session.close()
             self.session = None
-        self._router_time_shared()
-
-    def _router_time_shared(self) -> None:
-        """Zenoh's runtime outlives the router session: its threads go back to their policy
-        before :meth:`_router_realtime`; those it started since, which inherited the real-time
-        policy, to the policy the first ones had."""
-        if not self._rt_before:
-            return
-        from tcpf_gcs.zenoh_transport import runtime_thread_ids
-
-        usual = next(iter(self._rt_before.values()))  # recorded before any change
-        ours = (_FIFO, self.options.rt_priority)
-
-        def before(tid: int) -> ThreadPolicy:
-            p = self._rt_before.get(tid)
-            if p is None or (p.policy, p.priority) == ours:
-                return ThreadPolicy(tid, "", usual.policy, usual.priority)
-            return p
-
-        restore(before(t) for t in runtime_thread_ids())
-        self._rt_before.clear()
+        if ROUTER in self.supervisor.processes:
+            self.supervisor.stop(ROUTER, timeout_s)

@@ -22,7 +22,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Container, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -189,9 +189,17 @@ class Supervisor:
             if p._reader is not None:
                 p._reader.join(1.0)
 
-    def stop_all(self, timeout_s: float = 5.0, order: Callable[[str], int] | None = None) -> None:
-        """Stop every process (``order`` sorts names: lower first), reaping all of them."""
-        names = sorted(self.processes, key=order) if order else list(self.processes)
+    def stop_all(
+        self,
+        timeout_s: float = 5.0,
+        order: Callable[[str], int] | None = None,
+        *,
+        keep: Container[str] = (),
+    ) -> None:
+        """Stop every process but those named in ``keep`` (``order`` sorts names: lower first),
+        reaping all of them."""
+        chosen = [n for n in self.processes if n not in keep]
+        names = sorted(chosen, key=order) if order else chosen
         for name in names:
             _signal_group(self.processes[name].popen, signal.SIGTERM)
         deadline = time.monotonic() + timeout_s

@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -104,7 +103,8 @@ def test_cli_up_and_down_leave_no_process_and_no_port(tmp_path: Path) -> None:
                 break
         assert any("up in" in x for x in lines), "".join(lines)
         children = json.loads((run_dir / "run.json").read_text())["processes"]
-        assert len(children) == 10 and all(_alive(pid) for pid in children.values())
+        assert len(children) == 11 and all(_alive(pid) for pid in children.values())
+        assert "zenoh router" in children  # 5 simulators, 5 agents and the router
         down = subprocess.run(
             [
                 sys.executable,
@@ -134,38 +134,33 @@ def test_cli_up_and_down_leave_no_process_and_no_port(tmp_path: Path) -> None:
 
 
 def test_rt_priority_runs_agents_simulators_and_router_under_fifo(tmp_path: Path) -> None:
-    """``rt_priority``: every agent's loop and Zenoh threads at it, the simulators 10 below,
-    the launcher's router threads at it while its own thread stays time-shared; on a machine
-    that refuses real-time priorities, a FleetError saying why and nothing left running."""
-    from tcpf_gcs.fleet.launcher import FleetError
+    """``rt_priority``: every agent's loop and Zenoh threads and the router process at it, the
+    simulators 10 below, the launcher itself time-shared; on a machine that refuses real-time
+    priorities, a FleetError naming the router's refusal and nothing left running."""
+    from tcpf_gcs.fleet.launcher import ROUTER, FleetError
     from tcpf_gcs.realtime import thread_policies
-    from tcpf_gcs.zenoh_transport import runtime_thread_ids
 
     L = launch(PAPER, tmp_path / "run", rt_priority=30, cohost_sims=True)
     try:
         try:
             L.up()
         except FleetError as exc:
-            assert "fleet Zenoh router: SCHED_FIFO priority 30 refused" in str(exc)
+            assert f"{ROUTER} exited" in str(exc)
+            assert "SCHED_FIFO priority 30 refused" in str(exc)
             assert "CAP_SYS_NICE" in str(exc)
-            assert L.supervisor.processes == {}
+            assert L.supervisor.running() == []
             return
         zenoh_names = ("app-", "acc-", "net-", "rx-", "tx-")
+        assert ROUTER in L.supervisor.processes
         for name, proc in L.supervisor.processes.items():
             threads = {p.tid: p for p in thread_policies(proc.pid)}
-            want = 30 if "agent" in name else 20
+            sim = "simulator" in name
             main = threads[proc.pid]
-            assert (main.policy_name, main.priority) == ("SCHED_FIFO", want), (name, main)
+            assert (main.policy_name, main.priority) == ("SCHED_FIFO", 20 if sim else 30), name
             zenoh = [p for p in threads.values() if p.name.startswith(zenoh_names)]
-            assert ("agent" in name) == bool(zenoh), name  # the simulators have no Zenoh
+            assert sim != bool(zenoh), name  # the simulators have no Zenoh
             assert all((p.policy_name, p.priority) == ("SCHED_FIFO", 30) for p in zenoh), zenoh
-        mine = {p.tid: p for p in thread_policies()}
-        router = [mine[t] for t in runtime_thread_ids()]
-        assert router and all(p.is_fifo and p.priority == 30 for p in router), router
-        assert not mine[threading.get_native_id()].is_fifo
+        assert not any(p.is_fifo for p in thread_policies())  # the launcher's process
     finally:
         L.down()
         assert_all_down(L)
-    # Zenoh's runtime outlives the router: its threads are time-shared again.
-    still = [p for p in thread_policies() if p.tid in set(runtime_thread_ids()) and p.is_fifo]
-    assert not still, [str(p) for p in still]

@@ -25,7 +25,7 @@ and flies the whole paper mission, commanded by an authenticated GCS session:
   disarmed); ``tcpf-gcs status`` fails without credentials and works with them; the
   authenticated GCS flies the mission (arm → takeoff → prepare → start → arrival).
 * **Loopback only** (the second fleet): ``tcpf-fleet up`` with default options (the CLI, as
-  a user runs it); every inet socket of the launcher and of each of its ten children, from
+  a user runs it); every inet socket of the launcher and of each of its eleven children, from
   ``/proc/<pid>/fd`` and ``/proc/<pid>/net/{tcp,tcp6,udp,udp6}``, is bound to 127.0.0.1.
 """
 
