@@ -2,7 +2,7 @@
 
 1. check the network: Assumption 3 for the scenario's (T, δ), the exact convergence rate;
 2. bring up the SITL fleet (five ``tcpf-sim-vehicle`` and five ``tcpf-agent`` processes, the
-   embedded Zenoh router) and fly the mission through the ground station: arm, take off, fly to
+   fleet's Zenoh router) and fly the mission through the ground station: arm, take off, fly to
    the start points, start, arrive together, land; then take the fleet down;
 3. fly the same scenario in the lockstep harness;
 4. write the report of each run and their side-by-side comparison, and print the summary.

@@ -14,7 +14,8 @@ second for the rest, ``/proc/sys/kernel/sched_rt_runtime_us``). So the processes
 policy of chosen threads, never of the whole process: ``tcpf-agent --rt-priority`` its main
 thread before its Zenoh session starts (Zenoh's runtime threads, created then, inherit it;
 numpy's BLAS threads, created at import, keep the default), ``tcpf-sim-vehicle --rt-priority``
-its main thread, ``tcpf-fleet up --rt-priority`` its Zenoh router's threads.
+and ``tcpf-fleet router --rt-priority`` their main thread (``tcpf-fleet up --rt-priority``
+passes it to its router, agents and simulators, and stays time-shared itself).
 
 Setting a real-time policy needs root, ``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` at least as
 high as the priority; without it :func:`set_thread_fifo` raises :class:`RealtimeError` saying
@@ -36,7 +37,6 @@ __all__ = [
     "check_priority",
     "restore",
     "set_thread_fifo",
-    "set_threads_fifo",
     "thread_policies",
 ]
 
@@ -158,25 +158,6 @@ def set_thread_fifo(priority: int, tid: int = 0) -> ThreadPolicy:
         raise
     except OSError as exc:
         raise RealtimeError(f"SCHED_FIFO priority {priority} refused: {exc}") from None
-    return before
-
-
-def set_threads_fifo(tids: Iterable[int], priority: int) -> list[ThreadPolicy]:
-    """:func:`set_thread_fifo` for each of ``tids``; their previous policies.
-
-    Threads that ended meanwhile are skipped. On a refusal, the threads already changed are
-    restored before :class:`RealtimeError` propagates.
-    """
-    before: list[ThreadPolicy] = []
-    try:
-        for tid in tids:
-            try:
-                before.append(set_thread_fifo(priority, tid))
-            except ProcessLookupError:
-                continue
-    except BaseException:
-        restore(before)
-        raise
     return before
 
 

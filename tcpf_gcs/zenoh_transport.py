@@ -87,7 +87,6 @@ __all__ = [
     "ZenohRouter",
     "ZenohSettings",
     "default_ground_station_id",
-    "runtime_thread_ids",
 ]
 
 _log = logging.getLogger(__name__)
@@ -251,7 +250,8 @@ class ZenohSettings:
         port
             The router's TCP port, ``PortPlan.zenoh(0)`` for a fleet.
         rendezvous
-            True for the one process that hosts the router (the launcher or the GCS).
+            True for the one process that hosts the router (``tcpf-fleet router`` or
+            ``tcpf-agent --zenoh-router``).
         """
         if rendezvous:
             return cls.loopback_router(
@@ -411,30 +411,6 @@ def default_ground_station_id(pid: int | None = None) -> int:
     """
     pid = os.getpid() if pid is None else pid
     return 256 + pid % 65280
-
-
-_RUNTIME_THREAD_PREFIXES = ("app-", "acc-", "net-", "rx-", "tx-")
-"""Zenoh 1.x runs its I/O on tokio pools whose threads it names ``app-0``, ``acc-0``,
-``net-0``, ``rx-0``, ``tx-0``…; they are created once per process, at the first session."""
-
-
-def runtime_thread_ids() -> tuple[int, ...]:
-    """Kernel ids of this process's Zenoh runtime threads (none before the first session).
-
-    What routes and delivers samples: the threads a real-time process gives its priority to
-    (:mod:`tcpf_gcs.realtime`; the launcher's router, whose process also runs Python work
-    that must not be real-time). Zenoh's runtime is per process, shared by its sessions, and
-    outlives them.
-    """
-    out = []
-    for entry in Path("/proc/self/task").iterdir():
-        try:
-            name = (entry / "comm").read_text(encoding="utf-8")
-        except FileNotFoundError:  # the thread ended meanwhile
-            continue
-        if name.startswith(_RUNTIME_THREAD_PREFIXES):
-            out.append(int(entry.name))
-    return tuple(sorted(out))
 
 
 # --------------------------------------------------------------------------------------------
