@@ -298,10 +298,16 @@ class FleetLauncher:
         for proc, count in started:
             left = max(0.1, deadline - time.monotonic())
             if not proc.wait_ready(count, left):
-                state = "exited" if proc.popen.poll() is not None else "is not ready"
+                rc = proc.popen.poll()
+                if rc is None:
+                    state = f"is not ready after {self.options.ready_timeout_s:.0f} s"
+                else:
+                    state = f"exited with status {rc} before it was ready"
+                    if proc._reader is not None:  # its last lines, into the log
+                        proc._reader.join(1.0)
                 raise FleetError(
-                    f"{proc.name} {state} after {self.options.ready_timeout_s:.0f} s "
-                    f"({what}); its log {proc.log_path} ends with:\n{proc.tail()}"
+                    f"{proc.name} {state} ({what}); its log {proc.log_path} ends with:\n"
+                    f"{proc.tail()}"
                 )
 
     def up(self) -> None:

@@ -17,6 +17,7 @@ from fleet_helpers import assert_all_down, launch
 from tcpf_gcs.ports import PortInUseError
 
 PAPER = Path("scenarios/paper_5quad.toml")
+DROP_SYS_NICE = ("setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice")
 
 
 def _alive(pid: int) -> bool:
@@ -164,3 +165,41 @@ def test_rt_priority_runs_agents_simulators_and_router_under_fifo(tmp_path: Path
     finally:
         L.down()
         assert_all_down(L)
+
+
+def test_rt_priority_refused_names_the_router_and_leaves_nothing(tmp_path: Path) -> None:
+    """Without the privilege (CAP_SYS_NICE dropped, RLIMIT_RTPRIO 0), ``up`` fails at once with
+    the router's refusal, and nothing is left running."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("needs root and setpriv to drop CAP_SYS_NICE (unprivileged: test above)")
+    script = f"""
+import resource, sys
+sys.path.insert(0, "tests")
+resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+from pathlib import Path
+from fleet_helpers import launch
+from tcpf_gcs.fleet.launcher import FleetError
+L = launch(Path("{PAPER}"), Path("{tmp_path / "run"}"), rt_priority=30)
+try:
+    L.up()
+    print("came up")
+except FleetError as exc:
+    print("FleetError:", exc)
+finally:
+    L.down()
+print("running:", L.supervisor.running(), "started:", sorted(L.supervisor.processes))
+"""
+    r = subprocess.run(
+        [*DROP_SYS_NICE, sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "FleetError: zenoh router exited with status 1 before it was ready" in out, out
+    assert "SCHED_FIFO priority 30 refused (Operation not permitted)" in out
+    assert "CAP_SYS_NICE" in out
+    assert "running: [] started: ['zenoh router']" in out  # nothing else was started
