@@ -327,7 +327,7 @@ def fly_secured(run_dir: Path) -> SecuredFlight:
     mission: dict[str, Any] = {}
     flyer: threading.Thread | None = None
     try:
-        L.up()  # every agent authenticated: the launcher's router sees them healthy
+        L.up()  # every agent authenticated: the router admits them, all healthy
         f.sim_ready_lines = [
             line
             for p in L.supervisor.processes.values()
@@ -546,7 +546,7 @@ def test_nothing_of_a_default_fleet_listens_beyond_loopback(tmp_path: Path) -> N
         assert launcher.wait_ready(1, 90.0), launcher.tail()
         state = json.loads((run_dir / "run.json").read_text())
         pids = {"launcher": state["launcher_pid"], **state["processes"]}
-        assert pids["launcher"] == launcher.pid and len(pids) == 11, pids
+        assert pids["launcher"] == launcher.pid and len(pids) == 12, pids  # + router
         sockets = {name: inet_sockets(pid) for name, pid in pids.items()}
     finally:
         rc = sup.stop("tcpf-fleet up", timeout_s=30.0)
@@ -565,7 +565,8 @@ def test_nothing_of_a_default_fleet_listens_beyond_loopback(tmp_path: Path) -> N
         name: {s.local[1] for s in socks if s.table == "udp" or s.state == TCP_LISTEN}
         for name, socks in sockets.items()
     }
-    assert listening["launcher"] == {plan.zenoh(0)}, listening["launcher"]
+    assert listening["zenoh router"] == {plan.zenoh(0)}, listening["zenoh router"]
+    assert listening["launcher"] == set(), listening["launcher"]  # a client: listens nowhere
     for vid in range(1, 6):
         vp = plan.vehicle(vid - 1)
         assert {vp.offboard_listen, vp.gcs_listen} <= listening[f"vehicle {vid} simulator"]

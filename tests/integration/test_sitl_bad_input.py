@@ -352,11 +352,15 @@ def _listeners(vid: int) -> list[int]:
 # ------------------------------------------------------------------------------ tests
 
 
+CLEAN_STOP = ("tcpf-agent: stopped after", "tcpf-sim-vehicle loop", "tcpf-fleet: router stopped")
+"""What each child prints last when it stops cleanly (agents, simulators, the router)."""
+
+
 def test_nothing_crashed(flight: BadInputFlight) -> None:
     for log in (flight.run_dir / "processes").glob("*.log"):
         text = log.read_text()
         assert "Traceback" not in text, log.name
-        assert "tcpf-agent: stopped after" in text or "tcpf-sim-vehicle loop" in text, log.name
+        assert any(s in text for s in CLEAN_STOP), log.name
     for v in range(1, 6):
         assert flight.summary(v)["transport"]["handler_errors"] == 0
         assert flight.summary(v)["mavlink"]["handler_errors"] == 0
