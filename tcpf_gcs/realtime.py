@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -144,6 +145,7 @@ def set_thread_fifo(priority: int, tid: int = 0) -> ThreadPolicy:
     """
     fifo = _fifo()
     check_priority(priority)
+    tid = tid or threading.get_native_id()  # recorded by id: restore() may run elsewhere
     before = _policy(tid)
     try:
         os.sched_setscheduler(tid, fifo, os.sched_param(priority))

@@ -101,14 +101,15 @@ def test_fifo_is_set_inherited_by_new_threads_and_restored(fifo_granted: bool) -
         restore([before])
         after = policies(**ids)
         gate.set(); early.join(); late.join()
-        print(json.dumps({"before": [before.policy_name, before.priority],
+        print(json.dumps({"before": [before.tid == os.getpid(), before.policy_name,
+                                     before.priority],
                           "during": during, "after": after}))
         """
     )
     if not fifo_granted:
         assert "CAP_SYS_NICE" in str(out["refused"])
         return
-    assert out["before"] == ["SCHED_OTHER", 0]
+    assert out["before"] == [True, "SCHED_OTHER", 0]  # the calling thread, by its id
     during, after = out["during"], out["after"]
     assert during["main"] == ["SCHED_FIFO", 20]
     assert during["late"] == ["SCHED_FIFO", 20]  # created after: inherits
