@@ -38,11 +38,12 @@ rounds another job on the machine slowed down (a lower bound: what the work cost
 machine).
 
 **Scheduling** (``--rt-priority N``): every fleet is flown twice, back to back, under the default
-time-sharing policy and with ``FleetOptions(rt_priority=N)`` (agents and the router's Zenoh
-threads under ``SCHED_FIFO`` N, the simulators at N − 10; the raw ping-pong during such a
-flight at N too). **Background load** (``--background-load K``): K CPU-bound processes (plain
-busy loops under the default policy, started after the quiet wait and stopped after the
-flight) stand for the rest of a companion computer's work, or for other jobs on a shared host.
+time-sharing policy and with ``FleetOptions(rt_priority=N)`` (agents and the router process
+under ``SCHED_FIFO`` N, the simulators at N − 10; the raw ping-pong's echo process during
+such a flight at N too, its pinging thread in this process as well). **Background load**
+(``--background-load K``): K CPU-bound processes (plain busy loops under the default policy,
+started after the quiet wait and stopped after the flight) stand for the rest of a companion
+computer's work, or for other jobs on a shared host.
 
 The machine is described in the output (cores, CPU model, Python) with the 1-minute load
 average sampled every 2 s during each part: on a shared 2-core machine, jitter and latency

@@ -38,7 +38,7 @@ from sim_vehicles.runner import VehicleHost
 from sim_vehicles.vehicle import SimVehicle
 from tcpf_gcs.config import ConfigError
 from tcpf_gcs.ports import PortPlan
-from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
+from tcpf_gcs.realtime import add_rt_priority_argument, apply_rt_priority
 from tcpf_gcs.scenario import Scenario, load_scenario
 
 __all__ = ["build_parser", "main"]
@@ -154,12 +154,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicles = _build_vehicles(args, scenario)
     except (ConfigError, KeyError, ValueError, OSError) as exc:
         return _fail(str(exc).strip("'\""))
-    if args.rt_priority is not None:
-        try:
-            set_thread_fifo(args.rt_priority)
-        except RealtimeError as exc:
-            print(f"{PREFIX}: error: {exc}", file=sys.stderr)
-            return 1
+    if (status := apply_rt_priority(args.rt_priority, PREFIX)) is not None:
+        return status
 
     plan = PortPlan(offset=args.port_offset)
     endpoints: list[MavlinkEndpoint] = []

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ __all__ = [
     "RealtimeError",
     "ThreadPolicy",
     "add_rt_priority_argument",
+    "apply_rt_priority",
     "check_priority",
     "restore",
     "set_thread_fifo",
@@ -188,3 +190,16 @@ def add_rt_priority_argument(parser: argparse.ArgumentParser, what: str) -> None
         help=f"run {what} under SCHED_FIFO at priority N (1-99; needs root, CAP_SYS_NICE or "
         "RLIMIT_RTPRIO >= N); default: the normal time-sharing policy",
     )
+
+
+def apply_rt_priority(priority: int | None, prog: str) -> int | None:
+    """A command's ``--rt-priority``: the calling thread under ``SCHED_FIFO`` at ``priority``
+    (nothing when None). On a refusal: the reason on stderr and exit status 1; else None."""
+    if priority is None:
+        return None
+    try:
+        set_thread_fifo(priority)
+    except RealtimeError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    return None

@@ -283,6 +283,12 @@ class ZenohSettings:
         """These settings with user/password authentication."""
         return replace(self, user=user, password=password)
 
+    def with_password_file(self, user: str, password_file: Path | str) -> ZenohSettings:
+        """:meth:`with_credentials`, the password read from ``password_file`` (surrounding
+        whitespace stripped); OSError if it cannot be read."""
+        password = Path(password_file).read_text(encoding="utf-8").strip()
+        return self.with_credentials(user, password)
+
     # -- the Zenoh configuration --------------------------------------------------------------
 
     def _defaults(self) -> list[tuple[str, Any]]:
@@ -477,7 +483,7 @@ class TransportCounters:
 CommandHandler = Callable[[Received[Command]], "Reply | Future[Reply]"]
 """Serves one command: return a :class:`Reply`, or a Future completed with one later."""
 
-_QOS: dict[type, dict[str, Any]] = {
+_QOS: dict[type, dict[str, Any]] = {  # every published message type, with its QoS
     Coord: {"priority": zenoh.Priority.DATA_HIGH, "express": True},
     Telemetry: {"priority": zenoh.Priority.DATA},
     MavlinkFrame: {"priority": zenoh.Priority.DATA, "express": True},
@@ -758,7 +764,7 @@ class FleetSession:
         Called from a Zenoh thread (see the module docstring): keep it short. Exceptions are
         caught, counted in ``handler_errors`` and logged once per handler.
         """
-        if kind not in (Coord, Telemetry, MavlinkFrame, Event, Pace):
+        if kind not in _QOS:  # the published message types
             raise ValueError(f"{kind!r} is not a published message type")
         with self._lock:
             self._handlers[kind] = (*self._handlers.get(kind, ()), handler)

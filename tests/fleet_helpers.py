@@ -14,6 +14,10 @@ from typing import Any
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.ports import check_free, find_free_plan
 
+DROP_SYS_NICE = ("setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice")
+"""Prefix of a command run without CAP_SYS_NICE (with RLIMIT_RTPRIO 0: no real-time priority);
+needs root and util-linux's ``setpriv``."""
+
 
 def wait_until(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
     """Poll ``cond`` until it returns something truthy (returned), or fail the test after

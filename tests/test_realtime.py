@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import os
+import resource
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -17,6 +19,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from fleet_helpers import DROP_SYS_NICE
 
 from tcpf_gcs.realtime import ThreadPolicy, check_priority, thread_policies
 
@@ -163,3 +166,29 @@ def test_cli_rejects_a_priority_out_of_range(argv: list[str]) -> None:
     )
     assert r.returncode == 2
     assert "--rt-priority: SCHED_FIFO priority must be in 1..99, got 0" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("argv", "prog"),
+    [
+        (
+            ["tcpf_gcs.agent.cli", "--scenario", "scenarios/paper_5quad.toml", "--vehicle", "1"],
+            "tcpf-agent",
+        ),
+        (["sim_vehicles.cli", "--instance", "0"], "tcpf-sim-vehicle"),
+    ],
+)
+def test_cli_refused_priority_exits_1_naming_it(argv: list[str], prog: str) -> None:
+    """Without the privilege (CAP_SYS_NICE dropped, RLIMIT_RTPRIO 0) the command stops before
+    it opens anything: exit status 1 and the refusal on stderr."""
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("needs root and setpriv to drop CAP_SYS_NICE")
+    r = subprocess.run(
+        [*DROP_SYS_NICE, sys.executable, "-m", *argv, "--rt-priority", "10"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0)),
+    )
+    assert r.returncode == 1, r.stderr
+    assert f"{prog}: error: SCHED_FIFO priority 10 refused" in r.stderr

@@ -24,7 +24,7 @@ from tcpf_gcs.agent.runtime import AgentHost, coord_receive_patterns
 from tcpf_gcs.clock import SystemClock
 from tcpf_gcs.config import ConfigError
 from tcpf_gcs.ports import PortInUseError, PortPlan
-from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
+from tcpf_gcs.realtime import add_rt_priority_argument, apply_rt_priority
 from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["main"]
@@ -109,19 +109,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.zenoh_user:
             if not args.zenoh_password_file:
                 raise ValueError("--zenoh-user needs --zenoh-password-file")
-            password = Path(args.zenoh_password_file).read_text(encoding="utf-8").strip()
-            zs = zs.with_credentials(args.zenoh_user, password)
+            zs = zs.with_password_file(args.zenoh_user, args.zenoh_password_file)
     except (ValueError, OSError, ConfigError) as exc:
         print(f"tcpf-agent: error: {exc}", file=sys.stderr)
         return 2
 
-    if args.rt_priority is not None:
-        # Before the Zenoh session: its runtime threads, created with it, inherit the policy.
-        try:
-            set_thread_fifo(args.rt_priority)
-        except RealtimeError as exc:
-            print(f"tcpf-agent: error: {exc}", file=sys.stderr)
-            return 1
+    # Before the Zenoh session: its runtime threads, created with it, inherit the policy.
+    if (status := apply_rt_priority(args.rt_priority, "tcpf-agent")) is not None:
+        return status
     clock = SystemClock()
     log_dir = Path(args.log_dir) if args.log_dir else None
     links: dict[int, VehicleLink] = {}

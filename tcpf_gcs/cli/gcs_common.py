@@ -21,7 +21,6 @@ import re
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -180,10 +179,9 @@ def resolve_target(args: argparse.Namespace, scenario: Scenario | None = None) -
         if not args.zenoh_password_file:
             raise BadInput("--zenoh-user needs --zenoh-password-file")
         try:
-            password = Path(args.zenoh_password_file).read_text(encoding="utf-8").strip()
+            settings = settings.with_password_file(args.zenoh_user, args.zenoh_password_file)
         except OSError as exc:
             raise BadInput(f"--zenoh-password-file: {exc}") from None
-        settings = settings.with_credentials(args.zenoh_user, password)
     return FleetTarget(fleet, scenario, settings, where)
 
 

@@ -70,9 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--zenoh-user", help="the agents' Zenoh user (with --zenoh-password-file)")
     up.add_argument("--zenoh-password-file", type=Path, help="file holding that user's password")
     up.add_argument("--state-dir", type=Path, default=STATE_DIR)
-    add_rt_priority_argument(
-        up, "the agents and the router's Zenoh threads (the simulators at N - 10, at least 1)"
-    )
+    add_rt_priority_argument(up, "the agents and the router (the simulators at N - 10, at least 1)")
     down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
     down.add_argument("--state-dir", type=Path, default=STATE_DIR)

@@ -195,8 +195,7 @@ class FleetLauncher:
         settings = ZenohSettings.loopback_client(port, connect_timeout_s=o.ready_timeout_s)
         if o.zenoh_user is not None:
             assert o.zenoh_password_file is not None
-            password = Path(o.zenoh_password_file).read_text(encoding="utf-8").strip()
-            settings = settings.with_credentials(o.zenoh_user, password)
+            settings = settings.with_password_file(o.zenoh_user, o.zenoh_password_file)
         self.session = FleetSession(self.fleet, settings, clock=self.clock.monotonic)
         self.session.on(Telemetry, self._on_telemetry)
         self.session.on_join(lambda v: self._set_alive(v, True))
@@ -303,8 +302,6 @@ class FleetLauncher:
                     state = f"is not ready after {self.options.ready_timeout_s:.0f} s"
                 else:
                     state = f"exited with status {rc} before it was ready"
-                    if proc._reader is not None:  # its last lines, into the log
-                        proc._reader.join(1.0)
                 raise FleetError(
                     f"{proc.name} {state} ({what}); its log {proc.log_path} ends with:\n"
                     f"{proc.tail()}"
@@ -403,8 +400,9 @@ class FleetLauncher:
     def down(self, timeout_s: float = 8.0) -> None:
         """Stop agents first (they write their logs), then simulators, the launcher's session
         and last the router."""
-        order = lambda n: 0 if "agent" in n else 1  # noqa: E731
-        self.supervisor.stop_all(timeout_s, order=order, keep=(ROUTER,))
+        self.supervisor.stop_all(
+            timeout_s, order=lambda n: 0 if "agent" in n else 1, keep=(ROUTER,)
+        )
         if self.session is not None:
             self.session.close()
             self.session = None

@@ -72,10 +72,13 @@ class ManagedProcess:
         return self.popen.pid
 
     def wait_ready(self, count: int, timeout_s: float) -> bool:
-        """Wait until ``count`` lines matched the ready pattern (or the process died)."""
+        """Wait until ``count`` lines matched the ready pattern (False if the process died: its
+        last lines are in the log by then, for :meth:`tail`)."""
         deadline = time.monotonic() + timeout_s
         while len(self.ready_lines) < count:
             if self.popen.poll() is not None:
+                if self._reader is not None:
+                    self._reader.join(1.0)
                 return False
             remaining = deadline - time.monotonic()
             if remaining <= 0:

@@ -12,12 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-from fleet_helpers import assert_all_down, launch
+from fleet_helpers import DROP_SYS_NICE, assert_all_down, launch
 
 from tcpf_gcs.ports import PortInUseError
 
 PAPER = Path("scenarios/paper_5quad.toml")
-DROP_SYS_NICE = ("setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice")
 
 
 def _alive(pid: int) -> bool:

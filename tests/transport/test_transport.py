@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -265,6 +266,48 @@ def test_bad_command_requests_get_bad_request(agents, raw) -> None:
 # Forged samples are dropped and counted
 
 
+def _put_forged(
+    router: Any,
+    raw: Any,
+    forged: list[tuple[str, bytes, str]],
+    kind: type,
+    epoch: int,
+    *,
+    delete: str = "",
+) -> tuple[list[Received[Any]], Any, Any]:
+    """Put every sample of ``forged`` with the raw session (and a DELETE of ``delete``), then an
+    end marker from sender 9 in ``epoch``: on one link and priority, it arrives after all of
+    them. The ``kind`` messages the router accepted from sender 9, its counters before and
+    after."""
+    tag, base = fleet_tag(FLEET), f"tcpf/{FLEET}"
+    got: list[Received[Any]] = []
+    marker = threading.Event()
+
+    def on_kind(rx: Received[Any]) -> None:
+        if rx.header.sender_id == 9:
+            got.append(rx)
+
+    def on_event(rx: Received[Event]) -> None:
+        if rx.body.text == "end of forgeries":
+            marker.set()
+
+    router.on(kind, on_kind)
+    router.on(Event, on_event)
+    before = router.counters()
+    try:
+        for key, payload, _ in forged:
+            raw.put(key, payload)
+        if delete:
+            raw.delete(delete)
+        end = Event(EventLevel.INFO, "end of forgeries")
+        raw.put(f"{base}/9/event", encode(Header(tag, 9, epoch, 0, 0.0), end))
+        assert marker.wait(10.0)
+    finally:
+        router.off(kind, on_kind)
+        router.off(Event, on_event)
+    return got, before, router.counters()
+
+
 def test_forged_samples_are_dropped_and_counted(router, raw) -> None:
     tag, epoch = fleet_tag(FLEET), time.time_ns()
     base = f"tcpf/{FLEET}"
@@ -298,34 +341,8 @@ def test_forged_samples_are_dropped_and_counted(router, raw) -> None:
             "spoofed_sender",
         ),
     ]
-    accepted9: list[tuple[int, int]] = []
-    marker = threading.Event()
-
-    def on_coord(rx: Received[Coord]) -> None:
-        if rx.header.sender_id == 9:
-            accepted9.append((rx.header.epoch, rx.header.seq))
-
-    def on_event(rx: Received[Event]) -> None:
-        if rx.body.text == "end of forgeries":
-            marker.set()
-
-    router.on(Coord, on_coord)
-    router.on(Event, on_event)
-    before = router.counters()
-    try:
-        for key, payload, _ in forged:
-            raw.put(key, payload)
-        raw.delete(f"{base}/9/coord")  # a DELETE sample: not part of the protocol
-        # All puts share one link and priority, so the marker arrives after all of them.
-        raw.put(
-            f"{base}/9/event",
-            encode(Header(tag, 9, epoch, 0, 0.0), Event(EventLevel.INFO, "end of forgeries")),
-        )
-        assert marker.wait(10.0)
-    finally:
-        router.off(Coord, on_coord)
-        router.off(Event, on_event)
-    after = router.counters()
+    # and a DELETE sample: not part of the protocol
+    got, before, after = _put_forged(router, raw, forged, Coord, epoch, delete=f"{base}/9/coord")
     expected = {
         r: sum(1 for *_, why in forged if why == r)
         for r in (
@@ -341,7 +358,7 @@ def test_forged_samples_are_dropped_and_counted(router, raw) -> None:
     expected["foreign_key"] += 1  # the DELETE
     for reason, n in expected.items():
         assert getattr(after, reason) - getattr(before, reason) == n, (reason, after)
-    assert accepted9 == [(epoch, 0), (epoch + 1, 0)]
+    assert [(rx.header.epoch, rx.header.seq) for rx in got] == [(epoch, 0), (epoch + 1, 0)]
     assert after.handler_errors == before.handler_errors
 
 
@@ -370,36 +387,11 @@ def test_pace_profiles_flow_and_malformed_ones_are_dropped_and_counted(router, r
         (f"{base}/mission/pace", pace(9), "foreign_key"),
         (f"{base}/9/pace", pace(10), "accepted"),
     ]
-    got: list[tuple[int, Pace]] = []
-    marker = threading.Event()
-
-    def on_pace(rx: Received[Pace]) -> None:
-        if rx.header.sender_id == 9:
-            got.append((rx.header.seq, rx.body))
-
-    def on_event(rx: Received[Event]) -> None:
-        if rx.body.text == "end of paces":
-            marker.set()
-
-    router.on(Pace, on_pace)
-    router.on(Event, on_event)
-    before = router.counters()
-    try:
-        for key, payload, _ in forged:
-            raw.put(key, payload)
-        raw.put(
-            f"{base}/9/event",
-            encode(Header(tag, 9, epoch, 0, 0.0), Event(EventLevel.INFO, "end of paces")),
-        )
-        assert marker.wait(10.0)
-    finally:
-        router.off(Pace, on_pace)
-        router.off(Event, on_event)
-    after = router.counters()
+    got, before, after = _put_forged(router, raw, forged, Pace, epoch)
     for reason in ("malformed", "spoofed_sender", "foreign_key", "replayed"):
         n = sum(1 for *_, why in forged if why == reason)
         assert getattr(after, reason) - getattr(before, reason) == n, (reason, after)
-    assert got == [(0, good), (10, good)]
+    assert [(rx.header.seq, rx.body) for rx in got] == [(0, good), (10, good)]
     assert after.handler_errors == before.handler_errors
 
 
