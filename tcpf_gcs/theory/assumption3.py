@@ -89,7 +89,9 @@ class Assumption3Result:
     first_failure_s: Fraction | None
     """If it fails: infimum of failing window starts (windows just after it fail)."""
     first_failing_interval_s: tuple[Fraction, Fraction] | None
-    """If it fails: the first open interval (a, b) of window starts that all fail."""
+    """If it fails: the first open interval (a, b) of window starts that fail (all but
+    isolated instants on the tick grid, where an edge's integral may touch δ and leave it at
+    once: a window that fails at every instant around it is still a failure)."""
     counterexample: Witness | None
     """If it fails: a failing window and the vehicles its best root cannot reach."""
     windows_tested: int
@@ -679,8 +681,11 @@ def check_assumption3(
         return Assumption3Result(True, T, delta, delta_star, witness, None, None, None, sw.tested)
     assert sw.failing is not None
     a, b = sw.failing
-    sample = Fraction(a + b, 2 * g.scale)
-    counter = _witness(schedule, sample, T, delta)
+    counter = _witness(schedule, Fraction(a + b, 2 * g.scale), T, delta)
+    if not counter.unreachable:
+        # The midpoint is one of the isolated instants where an edge's integral touches δ
+        # (they lie on the tick grid): half a tick after it fails (b - a >= 2 ticks then).
+        counter = _witness(schedule, Fraction(a + b + 1, 2 * g.scale), T, delta)
     interval = (Fraction(a, g.scale), Fraction(b, g.scale))
     return Assumption3Result(
         False, T, delta, delta_star, None, interval[0], interval, counter, sw.tested

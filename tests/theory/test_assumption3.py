@@ -191,6 +191,30 @@ def test_failure_inside_a_slot_is_found() -> None:
     assert brute_force(sched, T, delta)[0] is False
 
 
+def test_counterexample_avoids_an_instant_where_an_edge_touches_delta() -> None:
+    """Found by the property test: with T = δ the only edge is a δ-edge at one instant (its
+    window exactly covers the slot), which the midpoint of the failing interval hit."""
+    sched = Schedule.from_edge_lists(
+        [1, 2],
+        [
+            ([], Fraction(1, 10)),
+            ([], Fraction(1, 20)),
+            ([(1, 2)], Fraction(1, 20)),
+            ([], Fraction(1, 10)),
+        ],
+        periodic=True,
+    )
+    T = delta = Fraction(1, 20)
+    assert _window_ok(sched, Fraction(3, 20), T, delta)  # the one instant where it holds
+    result = check_assumption3(sched, T, delta)
+    assert not result.holds and not brute_force(sched, T, delta)[0]
+    c = result.counterexample
+    assert c is not None and c.unreachable == (1,)
+    a, b = result.first_failing_interval_s
+    assert a < c.window_start_s < b
+    assert not _window_ok(sched, c.window_start_s, T, delta)
+
+
 def test_finite_schedule_tail_decides() -> None:
     slot = [([(2, 1), (3, 2)], Fraction(1, 2))]
     T = delta = Fraction(1, 4)
