@@ -6,6 +6,12 @@ test of a module that holds a ``slow`` test (the SITL flights of whole fleets in
 the scale runs) is put in one xdist group, ``fleets``: those modules run on one worker, one
 flight at a time, as they would alone, while the other worker takes the rest of the suite.
 Keeping a module together also keeps its module-scoped fleet a single fleet.
+
+Property tests: ``make test`` selects the hypothesis profile ``ci`` (``derandomize``: the
+same draws on every run and machine, so a submission cannot fail on a draw nobody has seen,
+and a failure is reproduced by running the suite again). A plain ``pytest`` uses hypothesis'
+default profile and explores new draws every run: that is how to look for new counterexamples
+(``--hypothesis-seed=N`` replays one run).
 """
 
 from __future__ import annotations
@@ -14,6 +20,9 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True)
 
 ROOT = Path(__file__).resolve().parent.parent
 os.chdir(ROOT)
