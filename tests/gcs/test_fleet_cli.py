@@ -21,6 +21,7 @@ from typing import Any
 os.environ["MAVLINK20"] = "1"  # this test's pymavlink client speaks MAVLink 2
 
 import pytest
+from mav_client import drain_mavlink
 from pymavlink import mavutil
 
 from tcpf_gcs.cli import main
@@ -197,6 +198,7 @@ def test_bridge_shows_the_fleet_and_routes_commands(
 
     armed = mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     for arm, want in ((1, True), (0, False)):
+        drain_mavlink(client)  # unread since the last command: its ACK would be dropped
         client.mav.command_long_send(3, 1, 400, 0, arm, 0, 0, 0, 0, 0, 0)
         ack = _recv(client, "COMMAND_ACK", lambda m: m.get_srcSystem() == 3, 5.0)
         assert (ack.command, ack.result) == (400, mavutil.mavlink.MAV_RESULT_ACCEPTED)

@@ -9,7 +9,8 @@ import subprocess
 import sys
 
 import pytest
-from conftest import MavClient, mavlink, random_plan
+from mav_client import MavClient, mavlink
+from sim_process import random_plan
 
 from sim_vehicles.vehicle import spawn_point_enu
 from tcpf_gcs.frames import LocalProjection

@@ -9,7 +9,8 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from conftest import MavClient, SimProcess, mavlink, random_plan
+from mav_client import MavClient, mavlink
+from sim_process import SimProcess, random_plan
 
 from sim_vehicles.px4 import FlightMode, LandedState
 from sim_vehicles.vehicle import PX4_SITL_HOME

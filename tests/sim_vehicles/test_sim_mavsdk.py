@@ -11,7 +11,7 @@ import asyncio
 import math
 
 import pytest
-from conftest import random_plan
+from sim_process import random_plan
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402

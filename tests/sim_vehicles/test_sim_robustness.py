@@ -9,10 +9,11 @@ import struct
 import time
 
 import pytest
-from conftest import MavClient, mavlink, random_plan
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mav_client import MavClient, mavlink
 from pymavlink.dialects.v20 import common as mav2
+from sim_process import random_plan
 
 from sim_vehicles.mavlink_endpoint import MavlinkEndpoint, SigningConfig
 from sim_vehicles.px4 import FlightMode
