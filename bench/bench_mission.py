@@ -1,6 +1,7 @@
 """The paper result and its robustness to the network, measured (issue 7, items 1–2).
 
-Run ``.venv/bin/python -m bench.bench_mission [--quick] [--sitl-repeat N] [--no-sitl]``; writes
+Run ``.venv/bin/python -m bench.bench_mission [--quick] [--sitl-repeat N] [--no-sitl]
+[--rt-priority N] [--background-load K]``; writes
 ``out/bench/mission.json`` and the run directories under ``out/bench/mission_runs/``, and prints
 the tables of ``docs/benchmarks.md`` § Mission. ``tests/proof`` runs the reduced form (one SITL
 flight of the paper and one of the violating schedule; the network cases in lockstep only).
@@ -22,7 +23,10 @@ Cases (``bench/mission_cases.py``; every one is the paper scenario with one chan
   ``tcpf-gcs mission run --force`` (its in-flight warnings counted).
 
 SITL flights keep coordinating 3 s after the last arrival (the report's unforced window); one
-fleet at a time, always taken down.
+fleet at a time, always taken down. ``--rt-priority N`` flies them under ``SCHED_FIFO``
+(``FleetOptions.rt_priority``, as ``tests/proof`` does where the machine grants it);
+``--background-load K`` runs K CPU-bound busy loops (default policy) during every SITL flight:
+together they measure how much of the SITL–lockstep difference is the machine's load.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from bench import mission_cases as mc
+from bench.bench_agent import background_load
 from tcpf_gcs.cli import main as gcs_main
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.lockstep import run_lockstep
@@ -146,10 +151,11 @@ def sitl_vs_lockstep(sitl: Analysis, lock: Analysis) -> dict[str, Any]:
     }
 
 
-def _launcher(scenario_path: Path, run_dir: Path) -> FleetLauncher:
+def _launcher(scenario_path: Path, run_dir: Path, rt_priority: int | None = None) -> FleetLauncher:
     shutil.rmtree(run_dir, ignore_errors=True)
     plan = find_free_plan(20, start=3000, step=300)
-    return FleetLauncher(scenario_path, run_dir, FleetOptions(port_offset=plan.offset))
+    options = FleetOptions(port_offset=plan.offset, rt_priority=rt_priority)
+    return FleetLauncher(scenario_path, run_dir, options)
 
 
 def fly_lockstep(sc: Scenario, run_dir: Path) -> tuple[Analysis, float]:
@@ -158,9 +164,11 @@ def fly_lockstep(sc: Scenario, run_dir: Path) -> tuple[Analysis, float]:
     return analyse(run_dir), res.wall_s
 
 
-def fly_sitl_once(scenario_path: Path, run_dir: Path) -> tuple[Analysis, float]:
+def fly_sitl_once(
+    scenario_path: Path, run_dir: Path, rt_priority: int | None = None
+) -> tuple[Analysis, float]:
     """One SITL flight (``mission_cases.fly_sitl``), the fleet always taken down."""
-    launcher = _launcher(scenario_path, run_dir)
+    launcher = _launcher(scenario_path, run_dir, rt_priority)
     t0 = time.perf_counter()
     try:
         mc.fly_sitl(launcher, after_arrival_s=3.0)
@@ -274,6 +282,10 @@ def print_tables(doc: dict[str, Any]) -> None:
     )
     if doc["sitl_vs_lockstep"]:
         print(
+            f"\nSITL fleets {doc.get('sitl_scheduling', 'normal')}, "
+            f"{doc.get('sitl_background_load', 0)} busy loops beside them"
+        )
+        print(
             "\n| SITL run | common arrival shift | max deviation | max ∣Δ final γ∣ |"
             " Δ peak max ∣γi−γj∣ | max ∣Δ peak ‖e_PF‖∣ |"
         )
@@ -356,6 +368,16 @@ def main() -> None:
     parser.add_argument(
         "--quick", action="store_true", help="one SITL paper flight and the split one"
     )
+    parser.add_argument(
+        "--rt-priority", type=int, metavar="N", help="SITL fleets under SCHED_FIFO at N"
+    )
+    parser.add_argument(
+        "--background-load",
+        type=int,
+        default=0,
+        metavar="K",
+        help="K busy loops during every SITL flight (default 0)",
+    )
     parser.add_argument("--tables", metavar="JSON", help="only print the tables of a mission.json")
     args = parser.parse_args()
     if args.tables:
@@ -400,13 +422,15 @@ def main() -> None:
     if sitl_cases:
         repeat = (1 if args.quick else args.sitl_repeat) if "paper" in sitl_cases else 0
         for k in range(repeat):
-            a, wall = fly_sitl_once(mc.PAPER, runs / "sitl" / f"paper-{k}")
+            with background_load(args.background_load):
+                a, wall = fly_sitl_once(mc.PAPER, runs / "sitl" / f"paper-{k}", args.rt_priority)
             sitl_paper.append({**measure(a), "wall_s": wall})
             comparisons.append(sitl_vs_lockstep(a, analyses["paper"]))
             print(f"SITL paper {k}: {comparisons[-1]}", flush=True)
         if "networks" in sitl_cases:
             for k in SITL_NETWORKS:
-                a, wall = fly_sitl_once(path_of(k), runs / "sitl" / k)
+                with background_load(args.background_load):
+                    a, wall = fly_sitl_once(path_of(k), runs / "sitl" / k, args.rt_priority)
                 sitl_networks[k] = {**measure(a), "wall_s": wall}
                 print(f"SITL {k}: spread {sitl_networks[k]['spread_s']} s", flush=True)
         if "split" in sitl_cases:
@@ -422,6 +446,10 @@ def main() -> None:
             "load_average_at_end": os.getloadavg(),
         },
         "wall_s": time.perf_counter() - t_start,
+        "sitl_scheduling": (
+            "normal" if args.rt_priority is None else f"SCHED_FIFO {args.rt_priority}"
+        ),
+        "sitl_background_load": args.background_load,
         "lockstep": lockstep,
         "sitl_paper": sitl_paper,
         "sitl_vs_lockstep": comparisons,
