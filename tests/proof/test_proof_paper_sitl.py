@@ -11,15 +11,17 @@ bench's six are in docs/benchmarks.md § Mission):
 
 * **arrival instants** — the fleet's common shift, mean_i Δ_i, within 0.1 s, and each vehicle's
   deviation from it, |Δ_i − mean Δ|, within 0.01 s. The common shift differs from flight to
-  flight: from −48 to +53 ms (lockstep − SITL). In SITL every agent sees its vehicle a few cm
-  ahead of or behind p_d(γ) on average over the flight (±5 cm, different for every vehicle and
-  every flight; lockstep: fixed, +1.5 to +3.7 cm), and ᾱ turns a fleet-mean along-track bias
-  into γ̇ − γ̇_d: ≈ 1 s of γ per metre of mean bias by t = 15 s (γ(15 s) − 15 s tracked the
-  fleet-mean bias within 6 ms in every flight examined). Twice the largest shift seen, 0.1 s
-  (0.5 % of the mission), is the bound. The shift is common to the fleet — coordination removes
-  the differences — so the deviations are much smaller (measured ≤ 2.2 ms): they are bounded by
-  the two flights' arrival spreads, and 0.01 s, a fifth of the 0.05 s requirement and a
-  nineteenth of the a = 0 spread, still fails a SITL fleet that does not coordinate.
+  flight: from −48 to +53 ms (lockstep − SITL), and −37 to −82 ms in six later flights on a quiet
+  machine (docs/benchmarks.md § Mission, "Scheduling and load"). In SITL every agent sees its
+  vehicle a few cm ahead of or behind p_d(γ) on average over the flight (±5 cm, different for
+  every vehicle and every flight; lockstep: fixed, +1.5 to +3.7 cm), and ᾱ turns a fleet-mean
+  along-track bias into γ̇ − γ̇_d: ≈ 1 s of γ per metre of mean bias by t = 15 s (γ(15 s) − 15 s
+  tracked the fleet-mean bias within 6 ms in every flight examined). Twice the largest shift seen
+  at first, 0.1 s (0.5 % of the mission), is the bound. The shift is common to the fleet —
+  coordination removes the differences — so the deviations are much smaller (measured ≤ 2.2 ms):
+  they are bounded by the two flights' arrival spreads, and 0.01 s, a fifth of the 0.05 s
+  requirement and a nineteenth of the a = 0 spread, still fails a SITL fleet that does not
+  coordinate.
 * **final γ** (γ_i at each run's last arrival) — within 0.01 s per vehicle: γ_i(t_last) =
   t_f + (γ_i − γ_last), a difference of final coordination errors (measured ≤ 2.4 ms).
 * **peak coordination error** max_t max|γ_i − γ_j| — within 5 ms of 70.6 ms (7 %). It occurs
@@ -34,7 +36,10 @@ coordination must be the theory's linear system, as in lockstep (``predicted_fit
 measured ≤ 0.13 %).
 
 If an assertion fails, the message carries the agents' loop lateness (``vehicles/*/summary.json``
-→ ``loop``): on an overloaded machine, rerun before concluding anything.
+→ ``loop``): on an overloaded machine, rerun before concluding anything. A virtual machine whose
+vCPUs are both kept busy loses them to its host for ~100 ms at a time, stopping every process of
+the fleet together; `SCHED_FIFO` does not help there (same section), so the fleet flies
+time-shared, as ``tcpf-fleet up`` does by default.
 """
 
 from __future__ import annotations
