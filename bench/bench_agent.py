@@ -213,7 +213,8 @@ def background_load(processes: int) -> Iterator[None]:
             b.wait(10.0)
 
 
-def _scheduling(rt_priority: int | None) -> str:
+def scheduling_label(rt_priority: int | None) -> str:
+    """ "normal" (time-sharing) or "SCHED_FIFO N": how a fleet was scheduled, in results."""
     return "normal" if rt_priority is None else f"SCHED_FIFO {rt_priority}"
 
 
@@ -286,7 +287,7 @@ def fleet_run(
     return {
         "n": n,
         "agents": "cohosted" if cohost_agents else "process per agent",
-        "scheduling": _scheduling(rt_priority),
+        "scheduling": scheduling_label(rt_priority),
         "bring_up_s": bring_up,
         "flight_window_s": t_window,
         "latency_p50_ms": statistics.median(lat_p50),
@@ -360,7 +361,7 @@ def main() -> None:
         variants = [None] if args.rt_priority is None else [None, args.rt_priority]
         for n, cohost, prio in ((n, c, p) for n in sizes for c in (False, True) for p in variants):
             agents = "cohosted" if cohost else "process per agent"
-            name = f"sitl n={n} {agents} {_scheduling(prio)}"
+            name = f"sitl n={n} {agents} {scheduling_label(prio)}"
             part(name)
             try:
                 with background_load(args.background_load):
@@ -368,7 +369,7 @@ def main() -> None:
             except Exception as exc:  # a fleet that did not fly: recorded, the rest goes on
                 err = f"{type(exc).__name__}: {exc}"
                 runs.append(
-                    {"n": n, "agents": agents, "scheduling": _scheduling(prio), "error": err}
+                    {"n": n, "agents": agents, "scheduling": scheduling_label(prio), "error": err}
                 )
                 print(f"{name}: failed: {exc}", flush=True)
             runs[-1]["background_load"] = args.background_load

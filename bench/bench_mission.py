@@ -24,7 +24,7 @@ Cases (``bench/mission_cases.py``; every one is the paper scenario with one chan
 
 SITL flights keep coordinating 3 s after the last arrival (the report's unforced window); one
 fleet at a time, always taken down. ``--rt-priority N`` flies them under ``SCHED_FIFO``
-(``FleetOptions.rt_priority``, as ``tests/proof`` does where the machine grants it);
+(``FleetOptions.rt_priority``; ``tests/proof`` flies time-shared, as ``tcpf-fleet up`` does);
 ``--background-load K`` runs K CPU-bound busy loops (default policy) during every SITL flight:
 together they measure how much of the SITL–lockstep difference is the machine's load.
 """
@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from bench import mission_cases as mc
-from bench.bench_agent import background_load
+from bench.bench_agent import background_load, scheduling_label
 from tcpf_gcs.cli import main as gcs_main
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.lockstep import run_lockstep
@@ -446,9 +446,7 @@ def main() -> None:
             "load_average_at_end": os.getloadavg(),
         },
         "wall_s": time.perf_counter() - t_start,
-        "sitl_scheduling": (
-            "normal" if args.rt_priority is None else f"SCHED_FIFO {args.rt_priority}"
-        ),
+        "sitl_scheduling": scheduling_label(args.rt_priority),
         "sitl_background_load": args.background_load,
         "lockstep": lockstep,
         "sitl_paper": sitl_paper,

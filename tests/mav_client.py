@@ -8,6 +8,7 @@ working signing, DESIGN §5).
 from __future__ import annotations
 
 import os
+import struct
 import time
 from collections.abc import Callable
 from typing import Any
@@ -135,7 +136,11 @@ class MavClient:
     def _drain(self) -> None:
         """Read what is pending (a full socket buffer would drop the ACK to come), keeping
         the messages that are not streams."""
-        kept = [m for m in drain_mavlink(self.conn) if m.get_type() not in _STREAMED]
+        self._keep(drain_mavlink(self.conn))
+
+    def _keep(self, msgs: list[Any]) -> None:
+        """Put the messages that are not streams in the backlog (the newest 100)."""
+        kept = [m for m in msgs if m.get_type() not in _STREAMED]
         self._backlog = [*self._backlog, *kept][-100:]
 
     def _ack(self, command: int, timeout_s: float) -> int | None:
@@ -147,8 +152,7 @@ class MavClient:
                 continue
             if msg.get_type() == "COMMAND_ACK" and msg.command == command:
                 return msg.result
-            if msg.get_type() not in _STREAMED:
-                self._backlog = ([*self._backlog, msg])[-100:]
+            self._keep([msg])
         return None
 
     def command_int(
@@ -185,8 +189,6 @@ class MavClient:
         )
 
     def param_set(self, name: str, value: float, int_param: bool = False) -> Any:
-        import struct
-
         raw = struct.unpack("<f", struct.pack("<i", int(value)))[0] if int_param else value
         ptype = mavlink.MAV_PARAM_TYPE_INT32 if int_param else mavlink.MAV_PARAM_TYPE_REAL32
         self.mav.param_set_send(self.target, 1, name.encode(), raw, ptype)
