@@ -105,6 +105,24 @@ def build_parser() -> argparse.ArgumentParser:
         default="scalar",
         help="rigid-body integration of co-hosted vehicles (default: scalar, faster here)",
     )
+    p.add_argument(
+        "--clock",
+        choices=("wall", "sim"),
+        default="wall",
+        help="wall: keep (scaled) real time; sim: step only on the fleet clock's phases "
+        "(tcpf-fleet up --clock sim), a participant of the fleet's Zenoh router",
+    )
+    p.add_argument(
+        "--fleet",
+        help="fleet name for --clock sim (default: the scenario's [mission] fleet)",
+    )
+    p.add_argument(
+        "--stall-timeout-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="--clock sim: bound on waiting for the agents' datagrams of a phase (default 10)",
+    )
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_rt_priority_argument(p, "the simulation loop")
     return p
@@ -128,6 +146,37 @@ def _build_vehicles(args: argparse.Namespace, scenario: Scenario | None) -> list
             v = SimVehicle(vid, physics_hz=args.physics_hz, param_overrides=overrides)
         out.append(v)
     return out
+
+
+def _join_clock(
+    args: argparse.Namespace,
+    fleet: str,
+    plan: PortPlan,
+    vehicles: list[SimVehicle],
+    tick_clock: object,
+) -> object:
+    """A participant of the fleet clock for these vehicles (a Zenoh client of the fleet's
+    loopback router), joined."""
+    from tcpf_gcs.fleetclock.participant import TickParticipant
+    from tcpf_gcs.fleetclock.protocol import ParticipantId
+    from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+
+    ids = [v.vehicle_id for v in vehicles]
+    name = f"vehicle-{ids[0]}" if len(ids) == 1 else f"vehicles-{ids[0]}-{ids[-1]}"
+    session = FleetSession(
+        fleet,
+        ZenohSettings.loopback_client(plan.zenoh(0)),
+        clock=tick_clock.monotonic,  # type: ignore[attr-defined]
+        receive=(),
+    )
+    participant = TickParticipant(
+        session,
+        ParticipantId("vehicle", name),
+        clock=tick_clock,  # type: ignore[arg-type]
+        stall_timeout_s=args.stall_timeout_s,
+    )
+    participant.join()
+    return participant
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -160,6 +209,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     plan = PortPlan(offset=args.port_offset)
     endpoints: list[MavlinkEndpoint] = []
     stop = {"requested": False}
+    fleet = args.fleet or (scenario.mission.fleet if scenario is not None else None)
+    if args.clock == "sim" and fleet is None:
+        return _fail("--clock sim needs --fleet NAME or --scenario FILE (the fleet to join)")
+    tick_clock = None
+    unix_clock = time.time
+    if args.clock == "sim":
+        from tcpf_gcs.fleetclock.participant import TickClock
+
+        tick_clock = TickClock()
+        unix_clock = lambda: tick_clock.wall_ns() * 1e-9  # noqa: E731
 
     def _on_signal(signum: int, _frame: object) -> None:
         stop["requested"] = True
@@ -175,7 +234,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         bind_host=args.bind,
                         remote_host=args.remote_host,
                         signing=signing,
-                        unix_clock=time.time,
+                        unix_clock=unix_clock,
                         gcs_rates_hz=GCS_LINK_NORMAL_RATES_HZ
                         if args.gcs_rates == "normal"
                         else None,
@@ -204,10 +263,27 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"signing={'on' if signing else 'off'}",
                 flush=True,
             )
+        participant = None
+        if tick_clock is not None:
+            try:
+                participant = _join_clock(args, fleet, plan, vehicles, tick_clock)
+            except Exception as exc:  # TransportError: no router
+                print(f"{PREFIX}: error: {exc}", file=sys.stderr)
+                return 1
         # Everything built so far lives for the whole run: move it out of the collector's
         # reach, so that full collections stay short (they caused >10 ms pauses).
         gc.freeze()
-        stats = host.run(lambda: stop["requested"])
+        if participant is None:
+            stats = host.run(lambda: stop["requested"])
+        else:
+            try:
+                stats = host.run_ticks(participant, lambda: stop["requested"])
+            except Exception as exc:  # ClockStall: the fleet's clock stops on it
+                print(f"{PREFIX}: error: {exc}", file=sys.stderr, flush=True)
+                return 1
+            finally:
+                participant.leave()
+                participant.session.close()
     finally:
         for ep in endpoints:
             ep.close()

@@ -296,6 +296,7 @@ class _Link:
     ) -> None:
         self.name = name
         self.sock = sock
+        self.port: int = sock.getsockname()[1]
         self.default_remote = default_remote
         self.peers: dict[Address, float] = {}
         self._dests: list[Address] | None = None
@@ -548,6 +549,10 @@ class MavlinkEndpoint:
         self._statustext_id = 0
         self.load_permille = 0
         """Main-loop load reported in SYS_STATUS (set by the host loop), 0..1000."""
+        self.datagrams_sent: dict[int, int] = {}
+        """Destination UDP port → datagrams sent there (the fleet clock's ledger)."""
+        self.datagrams_received: dict[int, int] = {}
+        """Listening UDP port → datagrams read from it (the fleet clock's ledger)."""
         self._next_expiry = 0.0
         self._schedule: list[tuple[float, int, str]] = []
         self._schedule_dirty = True
@@ -687,6 +692,7 @@ class MavlinkEndpoint:
             if self._signing is not None:
                 s = link.mav.signing
                 s.timestamp = max(s.timestamp, _signing_timestamp(unix_now))
+            got = 0
             for _ in range(_MAX_DATAGRAMS_PER_SERVICE):
                 try:
                     data, addr = link.sock.recvfrom(65535)
@@ -696,7 +702,11 @@ class MavlinkEndpoint:
                     # e.g. ECONNREFUSED from an ICMP error of an earlier send: not fatal.
                     log.debug("recvfrom on %s link: %s", link.name, exc)
                     break
+                got += 1
                 self._handle_datagram(link, data, addr, unix_now)
+            if got:
+                rx = self.datagrams_received
+                rx[link.port] = rx.get(link.port, 0) + got
 
     def send_due(self, *, flush: bool = True) -> None:
         """Send what is due at the vehicle's time: streams, STATUSTEXT, queued parameters.
@@ -867,10 +877,12 @@ class MavlinkEndpoint:
     def _sendto(self, link: _Link, buf: bytes, dests: list[Address], frames: int) -> None:
         sock = link.sock
         c = self._c
+        sent = self.datagrams_sent
         for addr in dests:
             try:
                 sock.sendto(buf, addr)
                 c.messages_out += frames
+                sent[addr[1]] = sent.get(addr[1], 0) + 1
             except OSError:
                 c.send_errors += 1
 

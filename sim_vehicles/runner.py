@@ -30,12 +30,16 @@ import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim_vehicles.dynamics import BatchedDynamics
 from sim_vehicles.mavlink_endpoint import MavlinkEndpoint
 from sim_vehicles.vehicle import SimVehicle
+
+if TYPE_CHECKING:
+    from tcpf_gcs.fleetclock.participant import TickParticipant
 
 __all__ = ["LoopStats", "StepTimeHistogram", "VehicleHost", "select_wait"]
 
@@ -302,10 +306,13 @@ class VehicleHost:
     def run(self, should_stop: Callable[[], bool], *, duration_s: float | None = None) -> LoopStats:
         """Run until ``should_stop()`` is true (or ``duration_s`` of simulation time).
 
-        Every tick runs ``steps_per_tick`` physics steps back to back (each followed by the
-        endpoints' due messages, so stream rates and time stamps keep the physics
-        resolution), then sends the queued frames; between ticks the loop waits on the
-        sockets, handling input as it arrives.
+        Every tick runs ``steps_per_tick`` physics steps back to back, then sends the
+        endpoints' due messages, all built from the state at the end of the tick (so a
+        message's time stamp is when it leaves: a client that maps the vehicle's clock onto
+        its own from the least-delayed message reads every message's age right; messages
+        built after earlier steps of the tick but sent with the last would read up to a tick
+        fresher than they are); between ticks the loop waits on the sockets, handling input
+        as it arrives. Stream rates keep their average; an interval is rounded to ticks.
         Tick ``j`` is scheduled at ``t0 + j · steps_per_tick · dt / speedup`` and misses its
         deadline when it starts more than one tick period late.
         """
@@ -376,10 +383,8 @@ class VehicleHost:
                     s0 = clock()
                     step_all()
                     hist_step.add(clock() - s0)
-                    for ep in eps:
-                        ep.send_due(flush=False)
                 for ep in eps:
-                    ep.flush()
+                    ep.send_due()
                 end = clock()
                 d = end - start
                 c = cpu() - c0
@@ -409,6 +414,71 @@ class VehicleHost:
         self.involuntary_switches += resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw - nivcsw0
         self.gc_collections += gc_watch.count
         self.gc_pause_max_s = max(self.gc_pause_max_s, gc_watch.max_s)
+        return self.stats(busy_s=busy, wall_s=wall)
+
+    def _datagrams_received(self) -> dict[int, int]:
+        out: dict[int, int] = {}
+        for ep in self.endpoints:
+            out.update(ep.datagrams_received)
+        for ep in self.endpoints:  # every listening port, read from or not
+            for link in ep.links:
+                out.setdefault(link.port, 0)
+        return out
+
+    def _datagrams_sent(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for ep in self.endpoints:
+            for port, n in ep.datagrams_sent.items():
+                key = f"udp:{port}"
+                out[key] = out.get(key, 0) + n
+        return out
+
+    def _pump(self, timeout_s: float) -> None:
+        self._poll(self._wait(self._socks, timeout_s))
+
+    def run_ticks(self, participant: TickParticipant, should_stop: Callable[[], bool]) -> LoopStats:
+        """Run on the fleet clock (``--clock sim``) until ``should_stop()`` or the clock stops.
+
+        Every VEHICLES phase is one tick: wait until the datagrams the agents sent in the
+        previous phase are here (the phase's delivery ledger) and handle them, run
+        ``steps_per_tick`` physics steps back to back, send the due messages (as in
+        :meth:`run`), acknowledge with the datagrams sent per port.
+        """
+        from tcpf_gcs.fleetclock.participant import UdpSource
+
+        n = self.steps_per_tick
+        udp = UdpSource(self._datagrams_received, self._pump)
+        step_all = self.step_all
+        eps = self.endpoints
+        sim_start = self.vehicles[0].time_s
+        t0 = time.monotonic()
+        busy = 0.0
+        while True:
+            phase = participant.next_phase(should_stop)
+            if phase is None:
+                break
+            if abs(phase.step_ns * 1e-9 - n * self.dt_s) > 1e-9:
+                raise ValueError(
+                    f"the fleet clock's tick ({phase.step_ns * 1e-6:g} ms) is not "
+                    f"{n} physics steps of {self.dt_s * 1e3:g} ms (--steps-per-tick, --physics-hz)"
+                )
+            participant.wait_delivered(phase, udp=udp)
+            start = time.monotonic()
+            self._pump(0.0)  # what else is pending (other clients of the vehicles)
+            for _ in range(n):
+                s0 = time.perf_counter()
+                step_all()
+                self.histogram.add(time.perf_counter() - s0)
+            for ep in eps:
+                ep.send_due()
+            self.steps += n
+            d = time.monotonic() - start
+            busy += d
+            self.tick_histogram.add(d)
+            participant.ack(phase, self._datagrams_sent())
+        wall = time.monotonic() - t0
+        self._wall_s += wall
+        self._sim_s += self.vehicles[0].time_s - sim_start
         return self.stats(busy_s=busy, wall_s=wall)
 
     def stats(self, *, busy_s: float | None = None, wall_s: float | None = None) -> LoopStats:

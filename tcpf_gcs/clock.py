@@ -9,10 +9,11 @@ advanced by a harness and derives both from simulation time.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-__all__ = ["Clock", "SimClock", "SystemClock"]
+__all__ = ["Clock", "SimClock", "SystemClock", "WaitClock"]
 
 
 class Clock(Protocol):
@@ -31,6 +32,21 @@ class Clock(Protocol):
         ...
 
 
+class WaitClock(Clock, Protocol):
+    """A clock a sequencer waits on: on the wall clock waiting is sleeping between polls; on
+    the fleet clock (:class:`~tcpf_gcs.fleetclock.participant.ParticipantClock`) it is taking
+    part in the ticks; in the lockstep harness it is stepping the fleet."""
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+        """Let time pass until ``done()`` is true (True) or ``timeout_s`` of this clock has
+        passed (False); ``done`` is called at least once, then every ``poll_s`` or tick."""
+        ...
+
+    def sleep(self, duration_s: float) -> None:
+        """Let ``duration_s`` of this clock pass."""
+        ...
+
+
 class SystemClock:
     """The machine's clocks (``time.monotonic``, ``time.time_ns``)."""
 
@@ -44,6 +60,19 @@ class SystemClock:
         delay = t_monotonic_s - time.monotonic()
         if delay > 0.0:
             time.sleep(delay)
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False
+            time.sleep(min(poll_s, left))
+        return True
+
+    def sleep(self, duration_s: float) -> None:
+        if duration_s > 0.0:
+            time.sleep(duration_s)
 
 
 @dataclass

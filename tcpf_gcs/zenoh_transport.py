@@ -35,7 +35,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -516,7 +516,7 @@ class FleetSession:
     settings
         Zenoh configuration.
     clock
-        Monotonic clock (s) stamping received messages and bounding waits.
+        Monotonic clock (s) stamping received messages (waits are bounded in wall time).
     epoch
         This process's epoch (UTC ns); default: the wall clock now. A restarted process must
         use a larger epoch than its predecessor for receivers to accept it.
@@ -592,6 +592,18 @@ class FleetSession:
         self._alive_cond = threading.Condition(threading.Lock())
         self._join_cbs: list[Callable[[int], None]] = []
         self._leave_cbs: list[Callable[[int], None]] = []
+        # Delivery ledger of the fleet clock (tcpf_gcs.fleetclock): what this session sent and
+        # received, per ledger key ("z:<key under the fleet prefix>", "z:reply/<gs id>").
+        self._ledger_sent: dict[str, int] = {}
+        self._ledger_received: dict[str, int] = {}
+        self._received_cond = threading.Condition(self._lock)
+        self._ledger_of: dict[str, str] = {}  # Zenoh key -> ledger key
+        # Held delivery (fleet clock): accepted samples wait for deliver_held().
+        self._hold = False
+        self._held: list[tuple[tuple[int, int, int, int], type, Envelope, str]] = []
+        self._receive_patterns = tuple(patterns)
+        self._clock_publishers: dict[str, zenoh.Publisher] = {}
+        self._clock_entities: list[Any] = []
 
         config = settings.zenoh_config()
         try:
@@ -640,6 +652,9 @@ class FleetSession:
             self._closed = True
             entities: list[Any] = [*self._tokens.values(), *self._queryables.values()]
             entities += [*self._publishers.values(), *self._subscribers, self._liveliness_sub]
+            entities += [*self._clock_publishers.values(), *self._clock_entities]
+            self._clock_publishers.clear()
+            self._clock_entities.clear()
             self._tokens.clear()
             self._queryables.clear()
             self._publishers.clear()
@@ -737,6 +752,7 @@ class FleetSession:
             self._keys[cache] = key
         pub = self._publisher(key, kind)
         stream = self._stream(sender_id, body.MSG_TYPE)
+        ledger = self._ledger_key(key)
         with stream.lock:  # sequence order = publication order
             payload = encode(self._header(stream, sender_id, mission_time_s), body)
             try:
@@ -744,6 +760,8 @@ class FleetSession:
             except zenoh.ZError as exc:
                 self._check_open()
                 raise TransportError(f"cannot publish on {key}: {exc}") from None
+            sent = self._ledger_sent
+            sent[ledger] = sent.get(ledger, 0) + 1
 
     def publish_coord(
         self, vehicle_id: int, gamma: float, gamma_dot: float, mission_time_s: float
@@ -816,6 +834,7 @@ class FleetSession:
             return
         now = self._clock()
         key = str(sample.key_expr)
+        self._count_received(self._ledger_key(key))
         if sample.kind != zenoh.SampleKind.PUT:
             self._drop(DropReason.FOREIGN_KEY, f"{key}: a DELETE sample")
             return
@@ -842,6 +861,11 @@ class FleetSession:
                 self._last_drop = f"replayed: {key}: {why}"
                 return
             self._accepted += 1
+            if self._hold:
+                h = env.header
+                order = (h.sender_id, int(env.body.MSG_TYPE), h.epoch, h.seq)
+                self._held.append((order, kind, env, key))
+                return
             handlers = self._handlers.get(kind, ())
         if handlers:
             rx = Received(env, key, now)
@@ -851,6 +875,92 @@ class FleetSession:
                 except Exception:
                     self._handler_failed(handler, key)
 
+    # -- the fleet clock's delivery ledger and held delivery ----------------------------------
+
+    def _ledger_key(self, key: str) -> str:
+        """``z:<key relative to the fleet prefix>`` (cached)."""
+        lk = self._ledger_of.get(key)
+        if lk is None:
+            rel = key[len(self._prefix) + 1 :] if key.startswith(self._prefix + "/") else key
+            lk = self._ledger_of[key] = "z:" + rel
+        return lk
+
+    def _count_received(self, ledger: str, n: int = 1) -> None:
+        with self._received_cond:
+            got = self._ledger_received
+            got[ledger] = got.get(ledger, 0) + n
+            self._received_cond.notify_all()
+
+    def ledger_sent(self) -> dict[str, int]:
+        """What this session has sent, per ledger key (cumulative): Zenoh publications
+        ``z:<key>``, command queries ``z:<v>/cmd``, command replies ``z:reply/<gs id>``."""
+        return dict(self._ledger_sent)
+
+    def ledger_received(self) -> dict[str, int]:
+        """What this session has received, per ledger key (cumulative; counted on arrival,
+        before validation: a malformed sample counts as delivered)."""
+        with self._lock:
+            return dict(self._ledger_received)
+
+    def consumes(self, ledger_key: str) -> bool:
+        """Whether this session receives what is sent under ``ledger_key``: a key its data
+        subscribers match, a command key it serves, or the replies to its own commands."""
+        if not ledger_key.startswith("z:"):
+            return False
+        rel = ledger_key[2:]
+        if rel == f"reply/{self.ground_station_id}":
+            return True
+        if rel.endswith("/cmd"):
+            head = rel[: -len("/cmd")]
+            return head.isdigit() and int(head) in self._queryables
+        try:
+            ke = zenoh.KeyExpr(f"{self._prefix}/{rel}")
+        except zenoh.ZError:
+            return False
+        return any(p.intersects(ke) for p in self._receive_patterns)
+
+    def wait_received(
+        self, satisfied: Callable[[Mapping[str, int]], bool], timeout_s: float
+    ) -> bool:
+        """Wait until ``satisfied(received counts)`` (called under the receive lock: keep it
+        short); False after ``timeout_s`` of wall time."""
+        deadline = time.monotonic() + timeout_s
+        with self._received_cond:
+            while not satisfied(self._ledger_received):
+                left = deadline - time.monotonic()
+                if left <= 0.0 or self._closed:
+                    return False
+                self._received_cond.wait(min(left, 0.2))
+            return True
+
+    def hold_delivery(self, hold: bool = True) -> None:
+        """Hold accepted data samples until :meth:`deliver_held` (the fleet clock's
+        participants: what arrives during a phase is handed over at the next one)."""
+        with self._lock:
+            self._hold = hold
+        if not hold:
+            self.deliver_held()
+
+    def deliver_held(self) -> int:
+        """Hand the held samples to their handlers now, in the calling thread, in a fixed
+        order (sender, type, epoch, sequence), stamped with the session clock now; how many."""
+        with self._lock:
+            held, self._held = self._held, []
+        if not held:
+            return 0
+        held.sort(key=lambda h: h[0])
+        now = self._clock()
+        for _order, kind, env, key in held:
+            handlers = self._handlers.get(kind, ())
+            if handlers:
+                rx = Received(env, key, now)
+                for handler in handlers:
+                    try:
+                        handler(rx)
+                    except Exception:
+                        self._handler_failed(handler, key)
+        return len(held)
+
     def _handler_failed(self, handler: Callable[..., Any], key: str) -> None:
         with self._lock:
             self._handler_errors += 1
@@ -858,6 +968,102 @@ class FleetSession:
             self._failed_handlers.add(id(handler))
         if first:
             _log.exception("handler %r failed on a message from %s", handler, key)
+
+    # -- the fleet clock's own keys (tcpf_gcs.fleetclock) -------------------------------------
+
+    @property
+    def prefix(self) -> str:
+        """``tcpf/<fleet>``: the fleet's key prefix."""
+        return self._prefix
+
+    def publish_clock(self, key: str, payload: bytes) -> None:
+        """Put ``payload`` on a clock key (reliable, real-time priority, express, blocking
+        congestion control: a phase or an acknowledgement is never dropped)."""
+        pub = self._clock_publishers.get(key)
+        if pub is None:
+            with self._send_lock:
+                self._check_open()
+                pub = self._clock_publishers.get(key)
+                if pub is None:
+                    pub = self._session.declare_publisher(
+                        key,
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        priority=zenoh.Priority.REAL_TIME,
+                        express=True,
+                    )
+                    self._clock_publishers[key] = pub
+        try:
+            pub.put(payload)
+        except zenoh.ZError as exc:
+            self._check_open()
+            raise TransportError(f"cannot publish on {key}: {exc}") from None
+
+    def subscribe_clock(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
+        """Call ``callback(key, payload)`` (from a Zenoh thread) for every sample on the
+        clock keys matching ``key_expr``."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if not self._closed and sample.kind == zenoh.SampleKind.PUT:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        with self._send_lock:
+            self._check_open()
+            self._clock_entities.append(self._session.declare_subscriber(key_expr, on_sample))
+
+    def declare_clock_token(self, key: str) -> Callable[[], None]:
+        """Declare a liveliness token on a clock key; returns its withdrawal."""
+        with self._send_lock:
+            self._check_open()
+            token = self._session.liveliness().declare_token(key)
+            self._clock_entities.append(token)
+
+        def withdraw() -> None:
+            with self._send_lock:
+                if token in self._clock_entities:
+                    self._clock_entities.remove(token)
+                else:
+                    return
+            with contextlib.suppress(zenoh.ZError):
+                token.undeclare()
+
+        return withdraw
+
+    def watch_clock_tokens(self, key_expr: str, callback: Callable[[str, bool], None]) -> None:
+        """Call ``callback(key, alive)`` (from a Zenoh thread) when a clock token matching
+        ``key_expr`` appears or goes; tokens that exist already are reported first."""
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if not self._closed:
+                callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        with self._send_lock:
+            self._check_open()
+            self._clock_entities.append(
+                self._session.liveliness().declare_subscriber(key_expr, on_token, history=True)
+            )
+
+    def serve_clock_info(self, key: str, answer: Callable[[], bytes]) -> None:
+        """Answer queries on a clock key with ``answer()``."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                query.reply(key, answer())
+            except Exception:
+                _log.exception("cannot answer a clock query on %s", key)
+            finally:
+                query.drop()
+
+        with self._send_lock:
+            self._check_open()
+            self._clock_entities.append(self._session.declare_queryable(key, on_query))
+
+    def query_clock_info(self, key: str, timeout_s: float) -> bytes | None:
+        """The first answer to a query on a clock key, or None (nobody answers)."""
+        self._check_open()
+        for reply in self._session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
 
     # -- liveliness ---------------------------------------------------------------------------
 
@@ -933,10 +1139,10 @@ class FleetSession:
             self._leave_cbs.append(callback)
 
     def _wait_alive(self, predicate: Callable[[set[int]], bool], timeout_s: float) -> bool:
-        deadline = self._clock() + timeout_s
-        with self._alive_cond:
+        deadline = time.monotonic() + timeout_s  # a bound in wall time (the session clock
+        with self._alive_cond:  # may be the fleet clock, which stands still while we wait)
             while not predicate(self._alive):
-                remaining = deadline - self._clock()
+                remaining = deadline - time.monotonic()
                 if remaining <= 0.0 or self._closed:
                     return False
                 self._alive_cond.wait(min(remaining, 0.1))
@@ -994,7 +1200,14 @@ class FleetSession:
                 key, lambda query: self._on_query(vehicle_id, key, handler, query)
             )
 
-    def _send_reply(self, vehicle_id: int, key: str, query: zenoh.Query, reply: Reply) -> None:
+    def _send_reply(
+        self,
+        vehicle_id: int,
+        key: str,
+        query: zenoh.Query,
+        reply: Reply,
+        querier: int | None = None,
+    ) -> None:
         prefix = f"vehicle {vehicle_id}: "
         if not reply.message.startswith(prefix):
             reply = replace(reply, message=_clip(prefix + reply.message))
@@ -1003,6 +1216,9 @@ class FleetSession:
             with stream.lock:
                 header = self._header(stream, vehicle_id, math.nan)
                 query.reply(key, encode(header, reply))
+                if querier is not None:  # a validated command: its ground station counts it
+                    ledger = f"z:reply/{querier}"
+                    self._ledger_sent[ledger] = self._ledger_sent.get(ledger, 0) + 1
         except zenoh.ZError as exc:
             if not self._closed:
                 _log.warning("cannot reply to a command on %s: %s", key, exc)
@@ -1016,6 +1232,7 @@ class FleetSession:
             query.drop()
             return
         now = self._clock()
+        self._count_received(self._ledger_key(key))
 
         def bad(reason: DropReason | None, text: str, code: Any = None) -> None:
             if reason is not None:
@@ -1055,10 +1272,11 @@ class FleetSession:
         if why is not None:
             bad(DropReason.REPLAYED, f"{cmd.describe()} rejected: {why}", cmd.code)
             return
+        querier = header.sender_id
         try:
             result = handler(Received(env, key, now))
         except Exception as exc:
-            self._send_reply(vehicle_id, key, query, _failed(cmd, exc))
+            self._send_reply(vehicle_id, key, query, _failed(cmd, exc), querier)
             return
         if isinstance(result, Future):
             with self._send_lock:
@@ -1071,7 +1289,7 @@ class FleetSession:
                 with self._send_lock:
                     owned = self._pending.pop(id(fut), None) is not None
                 if owned:  # not already dropped by close()
-                    self._send_reply(vehicle_id, key, query, _from_future(cmd, fut))
+                    self._send_reply(vehicle_id, key, query, _from_future(cmd, fut), querier)
 
             result.add_done_callback(done)
             return
@@ -1081,7 +1299,7 @@ class FleetSession:
                 cmd.code,
                 f"command handler returned {type(result).__name__}, expected a Reply",
             )
-        self._send_reply(vehicle_id, key, query, result)
+        self._send_reply(vehicle_id, key, query, result, querier)
 
     # -- commands: sending --------------------------------------------------------------------
 
@@ -1099,6 +1317,26 @@ class FleetSession:
         did not answer within ``timeout_s``; UNKNOWN_VEHICLE if no token of it is alive;
         FAILED if its answer was invalid or several agents answered for it.
         """
+        return self.command_async(
+            targets, cmd, timeout_s=timeout_s, mission_time_s=mission_time_s
+        ).result()
+
+    def command_async(
+        self,
+        targets: Iterable[int],
+        cmd: Command,
+        *,
+        timeout_s: float = 2.0,
+        mission_time_s: float = math.nan,
+    ) -> Future[dict[int, Reply]]:
+        """:meth:`command` without waiting: the queries are out when this returns; the
+        Future completes (from a Zenoh thread) once every query has ended, with the replies.
+
+        A caller on the fleet clock waits for the Future tick by tick. The replies to its
+        commands are on the delivery ledger (``z:reply/<its id>``), counted as each query
+        ends, after the Future is complete when it is the last: so the tick at which the
+        caller sees the Future done does not depend on the machine's load.
+        """
         self._check_open()
         ids = sorted(set(targets))
         for v in ids:
@@ -1114,9 +1352,9 @@ class FleetSession:
             # up and come back empty; the liveliness subscriber's history then catches up.
             self.wait_alive(set(ids) - alive, min(timeout_s, 1.0))
             alive = self.alive()
+        fut: Future[dict[int, Reply]] = Future()
         results: dict[int, Reply] = {}
-        pending: list[tuple[int, Any]] = []
-        gs = self.ground_station_id
+        asked = [v for v in ids if v in alive]
         for v in ids:
             if v not in alive:
                 results[v] = Reply(
@@ -1124,21 +1362,49 @@ class FleetSession:
                     cmd.code,
                     f"vehicle {v}: no agent of that vehicle is alive in fleet {self.fleet!r}",
                 )
-                continue
+        state = {"left": len(asked)}
+        lock = threading.Lock()
+        reply_key = f"z:reply/{self.ground_station_id}"
+
+        def finish() -> None:
+            if not fut.done():
+                fut.set_result({v: results[v] for v in ids})
+
+        def handler(v: int) -> Any:
+            got: list[zenoh.Reply] = []
+
+            def on_drop() -> None:  # the query has ended: every reply is in ``got``
+                answered = sum(1 for r in got if r.ok is not None)
+                reply = self._collect(v, cmd, got, timeout_s)
+                with lock:
+                    results[v] = reply
+                    state["left"] -= 1
+                    last = state["left"] == 0
+                if last:
+                    finish()
+                self._count_received(reply_key, answered)
+
+            return zenoh.handlers.Callback(got.append, on_drop)
+
+        gs = self.ground_station_id
+        for v in asked:
             stream = self._stream(gs, MsgType.COMMAND)
+            key = command_key(self.fleet, v)
+            ledger = self._ledger_key(key)
             with stream.lock:  # sequence order = sending order, also across threads
                 payload = encode(self._header(stream, gs, mission_time_s), cmd)
-                handle = self._session.get(
-                    command_key(self.fleet, v),
+                self._session.get(
+                    key,
+                    handler(v),
                     payload=payload,
                     timeout=timeout_s,
                     target=zenoh.QueryTarget.ALL,
                     consolidation=zenoh.ConsolidationMode.NONE,
                 )
-            pending.append((v, handle))
-        for v, handle in pending:
-            results[v] = self._collect(v, cmd, list(handle), timeout_s)
-        return {v: results[v] for v in ids}
+                self._ledger_sent[ledger] = self._ledger_sent.get(ledger, 0) + 1
+        if not asked:
+            finish()
+        return fut
 
     def command_all(self, cmd: Command, *, timeout_s: float = 2.0) -> dict[int, Reply]:
         """:meth:`command` to every vehicle alive now (after :meth:`refresh_alive`)."""

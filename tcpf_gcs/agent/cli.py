@@ -23,6 +23,8 @@ from tcpf_gcs.agent.link import VehicleLink
 from tcpf_gcs.agent.runtime import AgentHost, coord_receive_patterns
 from tcpf_gcs.clock import SystemClock
 from tcpf_gcs.config import ConfigError
+from tcpf_gcs.fleetclock.participant import ClockStall, TickClock, TickParticipant
+from tcpf_gcs.fleetclock.protocol import ParticipantId
 from tcpf_gcs.ports import PortInUseError, PortPlan
 from tcpf_gcs.realtime import add_rt_priority_argument, apply_rt_priority
 from tcpf_gcs.scenario import load_scenario
@@ -65,6 +67,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-mavlink-relay",
         action="store_true",
         help="never relay the vehicle's MAVLink to `tcpf-gcs bridge` (default: relay on demand)",
+    )
+    p.add_argument(
+        "--clock",
+        choices=("wall", "sim"),
+        default="wall",
+        help="wall: tick in real time (a real deployment); sim: tick only on the fleet "
+        "clock's phases (tcpf-fleet up --clock sim)",
+    )
+    p.add_argument(
+        "--stall-timeout-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="--clock sim: bound on waiting for what the ledger says was sent (default 10)",
     )
     add_rt_priority_argument(p, "the agent loop and its Zenoh threads")
     return p
@@ -117,10 +133,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Before the Zenoh session: its runtime threads, created with it, inherit the policy.
     if (status := apply_rt_priority(args.rt_priority, "tcpf-agent")) is not None:
         return status
-    clock = SystemClock()
+    clock: SystemClock | TickClock = SystemClock() if args.clock == "wall" else TickClock()
     log_dir = Path(args.log_dir) if args.log_dir else None
     links: dict[int, VehicleLink] = {}
     session = None
+    participant = None
     try:
         session = FleetSession(
             scenario.mission.fleet,
@@ -142,8 +159,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             if not args.no_mavlink_relay:  # on demand: idle unless a bridge is running
                 links[vid] = MavlinkRelay(session, links[vid], clock=clock.monotonic).wrap()
+        if isinstance(clock, TickClock):
+            # Join and take the fleet time of the first phase before the agents are built:
+            # they start their own clocks (log time, link time) from it.
+            participant = _join_clock(session, args, clock)
         host = AgentHost(scenario, links, session, clock=clock, log_dir=log_dir)
-    except (TransportError, PortInUseError, OSError, ValueError) as exc:
+    except (TransportError, PortInUseError, OSError, ValueError, ClockStall) as exc:
         for link in links.values():
             link.close()
         if session is not None:
@@ -165,10 +186,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Everything built so far (scenario, trajectories, zenoh, numpy) lives for the whole run:
     # out of the collector's reach, full collections stay short instead of pausing the loop.
     gc.freeze()
+    status = 0
     try:
-        host.run(args.duration_s)
+        if participant is None:
+            host.run(args.duration_s)
+        else:
+            host.run_ticks(participant, host.stopping)
+    except ClockStall as exc:
+        print(f"tcpf-agent: error: {exc}", file=sys.stderr, flush=True)
+        status = 1
     finally:
         host.close()
+        if participant is not None:
+            participant.leave()
         session.close()
     loop = host.stats.summary()
     print(
@@ -176,7 +206,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{loop['lateness_p99_ms']:.2f} ms, missed periods {loop['missed_periods']}",
         flush=True,
     )
-    return 0
+    return status
+
+
+def _join_clock(session: object, args: argparse.Namespace, clock: TickClock) -> TickParticipant:
+    """Join the fleet clock as the agent(s) of ``args.vehicle``; wait (bounded) for the first
+    phase, which sets ``clock``."""
+    ids = args.vehicle
+    name = f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{'-'.join(map(str, ids))}"[:64]
+    participant = TickParticipant(
+        session,
+        ParticipantId("agent", name),
+        clock=clock,
+        stall_timeout_s=args.stall_timeout_s,
+    )
+    participant.join()
+    if not participant.wait_first_phase(timeout_s=120.0):
+        raise ClockStall(f"{participant.who.describe()}: no phase of the fleet clock in 120 s")
+    return participant
 
 
 if __name__ == "__main__":

@@ -766,6 +766,8 @@ class MavlinkLink(VehicleLink):
         if self.url.mode == "udpout":
             self._remote = (socket.gethostbyname(self.url.host), self.url.port)
         self._sock = self._open_socket()
+        self._local_port: int = self._sock.getsockname()[1]
+        self._datagrams_sent: dict[int, int] = {}
         self._tlog: IO[bytes] | None = None
         try:
             if s.tlog_path is not None:
@@ -1079,8 +1081,15 @@ class MavlinkLink(VehicleLink):
             log.debug("vehicle %d: sendto %s: %s", self.vehicle_id, self._remote, exc)
             return False
         self._c.tx_bytes += len(buf)
+        port = self._remote[1]
+        self._datagrams_sent[port] = self._datagrams_sent.get(port, 0) + 1
         self._record(buf)
         return True
+
+    def datagram_counts(self) -> tuple[dict[int, int], dict[int, int]]:
+        """Datagrams received per local UDP port and sent per remote port, so far (the
+        fleet clock's delivery ledger)."""
+        return {self._local_port: self._c.rx_datagrams}, dict(self._datagrams_sent)
 
     def _send_injected(self) -> None:
         c = self._c

@@ -14,16 +14,23 @@ sample is the cost that matters, and one session per process keeps it down).
 from __future__ import annotations
 
 import math
+import select
 import statistics
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tcpf_gcs.agent.agent import Agent
 from tcpf_gcs.agent.flightlog import FlightLog
 from tcpf_gcs.agent.link import VehicleLink
 from tcpf_gcs.clock import Clock, SystemClock
 from tcpf_gcs.scenario import Scenario
+
+if TYPE_CHECKING:
+    from tcpf_gcs.fleetclock.participant import TickParticipant
 
 __all__ = ["AgentHost", "LoopStats", "coord_receive_patterns"]
 
@@ -123,6 +130,10 @@ class AgentHost:
         """Ask :meth:`run` to return after the current period (thread- and signal-safe)."""
         self._stop.set()
 
+    def stopping(self) -> bool:
+        """Whether :meth:`stop` was called."""
+        return self._stop.is_set()
+
     def run(self, duration_s: float | None = None) -> LoopStats:
         """Tick every agent once per period until :meth:`stop` (or ``duration_s``)."""
         clock = self.clock
@@ -144,6 +155,64 @@ class AgentHost:
             if behind > 0:  # skip whole periods rather than bursting to catch up
                 self.stats.missed += behind
                 k += behind
+        return self.stats
+
+    def run_ticks(self, participant: TickParticipant, should_stop: Callable[[], bool]) -> LoopStats:
+        """Run on the fleet clock (``--clock sim``) until ``should_stop()`` or the clock stops.
+
+        The host's :attr:`clock` must be the participant's :class:`TickClock`. In a VEHICLES
+        phase the agents take the Zenoh samples published in the previous AGENTS phase
+        (held by the session until then, handed over in a fixed order); in an AGENTS phase, at
+        the fleet time of the phase, they take their vehicles' datagrams and the ground
+        stations' commands of the VEHICLES phase, and every agent ticks once — the same
+        :meth:`Agent.tick` as on the wall clock.
+        """
+        from tcpf_gcs.fleetclock.participant import UdpSource
+        from tcpf_gcs.fleetclock.protocol import PhaseKind
+
+        agents = list(self.agents.values())
+        links = [a.link for a in agents]
+        clock = self.clock
+        socks = [link.fileno() for link in links if hasattr(link, "fileno")]
+
+        def received() -> dict[int, int]:
+            out: dict[int, int] = {}
+            for link in links:
+                out.update(link.datagram_counts()[0])
+            return out
+
+        def sent() -> dict[str, int]:
+            out: dict[str, int] = {}
+            for link in links:
+                for port, n in link.datagram_counts()[1].items():
+                    key = f"udp:{port}"
+                    out[key] = out.get(key, 0) + n
+            return out
+
+        def pump(timeout_s: float) -> None:
+            if socks:
+                select.select(socks, [], [], max(timeout_s, 0.0))
+            now = clock.monotonic()
+            for link in links:
+                link.poll(now)
+
+        udp = UdpSource(received, pump)
+        commands = lambda key: key.endswith("/cmd")  # noqa: E731
+        data = lambda key: not key.endswith("/cmd")  # noqa: E731
+        while True:
+            phase = participant.next_phase(should_stop)
+            if phase is None:
+                break
+            if phase.kind is PhaseKind.VEHICLES:
+                participant.wait_delivered(phase, zenoh=data)
+                participant.deliver()
+            else:
+                participant.wait_delivered(phase, zenoh=commands, udp=udp)
+                t0 = time.perf_counter()
+                for a in agents:
+                    a.tick()
+                self.stats.record(0.0, time.perf_counter() - t0)
+            participant.ack(phase, sent())
         return self.stats
 
     def close(self) -> None:

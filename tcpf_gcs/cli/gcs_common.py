@@ -39,6 +39,7 @@ __all__ = [
     "FleetUnreachable",
     "add_fleet_options",
     "console_for",
+    "fleet_clock",
     "fleet_table",
     "fmt",
     "handle_errors",
@@ -202,6 +203,32 @@ def open_session(target: FleetTarget, receive: tuple[str, ...] = ()) -> Any:
             f"cannot reach fleet {target.fleet!r} at {target.where}: {exc}. Is the fleet up "
             "(`tcpf-fleet up SCENARIO`), and is --port-offset the one it was started with?"
         ) from None
+
+
+def fleet_clock(session: Any, *, participate: bool = False) -> Any:
+    """The clock the fleet runs on, as a :class:`~tcpf_gcs.clock.WaitClock`: the wall clock
+    (no fleet clock answers), or on a ``--clock sim`` fleet its fleet time — a participant of
+    the clock with ``participate`` (``mission run``: the fleet advances only as fast as this
+    command follows it), else an observer (``status``, ``monitor``, ``start``, ``pace``).
+    A participant must be closed (``close()``) when done; the other clocks have no ``close``.
+    """
+    from tcpf_gcs.clock import SystemClock
+    from tcpf_gcs.fleetclock.participant import (
+        FleetTime,
+        ParticipantClock,
+        TickClock,
+        TickParticipant,
+        query_clock,
+    )
+    from tcpf_gcs.fleetclock.protocol import ParticipantId
+
+    info = query_clock(session, 1.0)
+    if info is None:
+        return SystemClock()
+    if not participate:
+        return FleetTime(session, info)
+    who = ParticipantId("gcs", f"gcs-{session.ground_station_id}")
+    return ParticipantClock(TickParticipant(session, who, clock=TickClock(info.epoch_ns)))
 
 
 def wait_for_fleet(

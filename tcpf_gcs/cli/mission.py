@@ -22,7 +22,6 @@ import json
 import math
 import sys
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -30,6 +29,7 @@ from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     BadInput,
     add_fleet_options,
+    fleet_clock,
     handle_errors,
     open_session,
     positive_seconds,
@@ -38,7 +38,7 @@ from tcpf_gcs.cli.gcs_common import (
 )
 from tcpf_gcs.gcs.fleet_status import FleetWatch, WatchSettings, build_rows
 from tcpf_gcs.gcs.fleet_view import FleetView
-from tcpf_gcs.gcs.mission import MissionError, MissionOutcome, run_mission
+from tcpf_gcs.gcs.mission import MissionError, MissionOutcome, fleet_command, run_mission
 from tcpf_gcs.gcs.pacing import OnTimePacer
 from tcpf_gcs.scenario import Scenario, load_scenario
 from tcpf_gcs.theory.assumption3 import Assumption3Result, check_assumption3
@@ -211,7 +211,12 @@ def _run(args: argparse.Namespace) -> int:
     except Exception as exc:
         return handle_errors(exc)
     ids = list(scenario.vehicle_ids)
-    view = FleetView(session, time.monotonic)
+    try:
+        clock = fleet_clock(session, participate=True)
+    except Exception as exc:
+        session.close()
+        return handle_errors(exc)
+    view = FleetView(session, clock.monotonic)
     watcher: _Watcher | None = None
     out: MissionOutcome | None = None
     error = ""
@@ -245,19 +250,23 @@ def _run(args: argparse.Namespace) -> int:
             land=not args.no_land,
             takeoff_alt_m=args.takeoff_alt_m,
             pacer=pacer,
+            clock=clock,
         )
     except MissionError as exc:
         error = str(exc)
         say(f"mission: failed: {exc}")
     except KeyboardInterrupt:
         say("mission: interrupted: commanding HOLD to every vehicle")
-        replies = session.command(ids, Command.hold(), timeout_s=2.0)
+        replies = fleet_command(session, clock, ids, Command.hold(), 2.0)
         for v, r in sorted(replies.items()):
             say(f"  vehicle {v}: {'OK' if r.ok else r.status.name} {r.message}")
         return 130
     finally:
         if watcher is not None:
             watcher.stop()
+        closing = getattr(clock, "close", None)
+        if closing is not None:
+            closing()
         session.close()
         view.close()
     if args.json:

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tcpf_gcs.config import ConfigError
-from tcpf_gcs.fleet.launcher import FleetError, FleetLauncher, FleetOptions
+from tcpf_gcs.fleet.launcher import CLOCK, FleetError, FleetLauncher, FleetOptions
 from tcpf_gcs.ports import PortInUseError
 from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
 from tcpf_gcs.scenario import load_scenario
@@ -70,6 +70,19 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--zenoh-user", help="the agents' Zenoh user (with --zenoh-password-file)")
     up.add_argument("--zenoh-password-file", type=Path, help="file holding that user's password")
     up.add_argument("--state-dir", type=Path, default=STATE_DIR)
+    up.add_argument(
+        "--clock",
+        choices=("wall", "sim"),
+        default="wall",
+        help="wall: real time (default; what a real deployment uses); sim: simulators and "
+        "agents advance only on the fleet clock's ticks, the same flight under any load",
+    )
+    up.add_argument(
+        "--speed",
+        type=_speed,
+        default=None,
+        help="--clock sim: fleet seconds per wall second at most, or 'max' (default: max)",
+    )
     add_rt_priority_argument(up, "the agents and the router (the simulators at N - 10, at least 1)")
     down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
@@ -92,7 +105,56 @@ def build_parser() -> argparse.ArgumentParser:
         help="admit only the user:password lines of this file",
     )
     add_rt_priority_argument(router, "the router's threads")
+    clock = sub.add_parser(
+        "clock",
+        help="the fleet clock's authority of a --clock sim fleet (started by `up --clock sim`)",
+    )
+    clock.add_argument("--fleet", required=True, help="fleet name")
+    clock.add_argument(
+        "--port-offset", type=int, default=0, help="PortPlan offset of the fleet's router"
+    )
+    clock.add_argument(
+        "--step-ms", type=float, default=10.0, help="tick length, ms (one agent period)"
+    )
+    clock.add_argument(
+        "--speed",
+        type=_speed,
+        default=None,
+        help="fleet seconds per wall second at most, or 'max' (default: max)",
+    )
+    clock.add_argument(
+        "--expect",
+        action="append",
+        default=[],
+        metavar="ROLE/NAME",
+        help="a participant to wait for before tick 0 (repeatable), e.g. vehicle/vehicle-1",
+    )
+    clock.add_argument(
+        "--ack-timeout-s",
+        type=float,
+        default=10.0,
+        help="bound on one participant's acknowledgement of a phase (default 10 s)",
+    )
+    clock.add_argument(
+        "--join-timeout-s",
+        type=float,
+        default=60.0,
+        help="bound on the expected participants joining (default 60 s)",
+    )
     return p
+
+
+def _speed(text: str) -> float | None:
+    """argparse type of ``--speed``: a factor > 0, or ``max`` (None)."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a factor > 0 or 'max', got {text!r}") from None
+    if not value > 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a factor > 0 or 'max', got {text!r}")
+    return value
 
 
 def _state_path(state_dir: Path, fleet: str) -> Path:
@@ -112,6 +174,8 @@ def _up(args: argparse.Namespace) -> int:
             zenoh_password_file=args.zenoh_password_file,
             restart=args.restart,
             rt_priority=args.rt_priority,
+            clock=args.clock,
+            speed=args.speed,
         )
         fleet = load_scenario(args.scenario).mission.fleet
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -140,9 +204,15 @@ def _up(args: argparse.Namespace) -> int:
         f"run directory {run_dir}",
         flush=True,
     )
+    status = 0
     try:
         while not stop.wait(0.2):
             for e in launcher.poll():
+                if e.name == CLOCK:  # it said why (a participant that hung): the fleet stops
+                    print(f"tcpf-fleet: {e.describe()}: the fleet stops", flush=True)
+                    status = 1
+                    stop.set()
+                    continue
                 what = "restarted" if opts.restart else "not restarted"
                 print(f"tcpf-fleet: {e.describe()} ({what})", flush=True)
     finally:
@@ -150,7 +220,7 @@ def _up(args: argparse.Namespace) -> int:
         launcher.down()
         state.unlink(missing_ok=True)
     print("tcpf-fleet: down", flush=True)
-    return 0
+    return status
 
 
 def _running(pid: int) -> bool:
@@ -230,10 +300,70 @@ def _router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _clock(args: argparse.Namespace) -> int:
+    from tcpf_gcs.fleetclock.authority import ClockAuthority, ClockStopped
+    from tcpf_gcs.fleetclock.protocol import ParticipantId
+    from tcpf_gcs.ports import PortPlan
+    from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
+
+    try:
+        expect = []
+        for text in args.expect:
+            role, sep, name = text.partition("/")
+            if not sep:
+                raise ValueError(f"--expect {text!r}: give ROLE/NAME, e.g. vehicle/vehicle-1")
+            expect.append(ParticipantId(role, name))
+        step_ns = round(args.step_ms * 1e6)
+        if step_ns <= 0:
+            raise ValueError(f"--step-ms must be > 0, got {args.step_ms}")
+        plan = PortPlan(offset=args.port_offset)
+        session = FleetSession(args.fleet, ZenohSettings.loopback_client(plan.zenoh(0)), receive=())
+    except ValueError as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 2
+    except TransportError as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    authority = ClockAuthority(
+        session,
+        step_ns=step_ns,
+        speed=args.speed,
+        expect=expect,
+        ack_timeout_s=args.ack_timeout_s,
+        join_timeout_s=args.join_timeout_s,
+        log=lambda text: print(f"tcpf-fleet: {text}", flush=True),
+    )
+    speed = "max" if args.speed is None else f"{args.speed:g}x"
+    print(
+        f"tcpf-fleet: fleet clock of {args.fleet!r} ready (tick {args.step_ms:g} ms, speed "
+        f"{speed}, waiting for {len(expect)} participants)",
+        flush=True,
+    )
+    status = 0
+    try:
+        authority.run(stop.is_set)
+    except ClockStopped as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr, flush=True)
+        status = 1
+    finally:
+        st = authority.stats
+        print(
+            f"tcpf-fleet: fleet clock stopped at tick {st.ticks}: {st.fleet_s:.2f} s of fleet "
+            f"time in {st.wall_s:.2f} s ({st.real_time_factor:.2f}x real time)",
+            flush=True,
+        )
+        authority.close()
+        session.close()
+    return status
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tcpf-fleet``."""
     args = build_parser().parse_args(argv)
-    commands = {"up": _up, "down": _down, "router": _router}
+    commands = {"up": _up, "down": _down, "router": _router, "clock": _clock}
     return commands[args.command](args)
 
 

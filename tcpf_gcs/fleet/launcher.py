@@ -50,6 +50,8 @@ __all__ = ["FleetError", "FleetLauncher", "FleetOptions", "VehicleHealth"]
 
 ROUTER = "zenoh router"
 ROUTER_READY = r"tcpf-fleet: Zenoh router listening on"
+CLOCK = "fleet clock"
+CLOCK_READY = r"tcpf-fleet: fleet clock of .* ready"
 SIM_READY = r"tcpf-sim-vehicle ready sysid="
 AGENT_READY = r"tcpf-agent: vehicle \d+ ready"
 
@@ -93,6 +95,15 @@ class FleetOptions:
     process; the simulators run at :attr:`sim_rt_priority`, below it, so that an agent
     preempts a simulator catching up. None: the default time-sharing policy. Needs root,
     ``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` (docs/deployment.md § Real-time scheduling)."""
+
+    clock: str = "wall"
+    """``wall``: real time; ``sim``: the fleet clock (a ``tcpf-fleet clock`` child) paces
+    simulators and agents tick by tick (:mod:`tcpf_gcs.fleetclock`)."""
+    speed: float | None = None
+    """On ``clock = "sim"``: fleet seconds per wall second at most (None: as fast as the
+    participants' acknowledgements allow)."""
+    ack_timeout_s: float = 10.0
+    """On ``clock = "sim"``: bound on a participant's acknowledgement of one phase, s."""
 
     @property
     def sim_rt_priority(self) -> int | None:
@@ -142,6 +153,15 @@ class FleetLauncher:
                 f"{len(self.options.external)}"
             )
         o = self.options
+        if o.clock not in ("wall", "sim"):
+            raise FleetError(f"clock must be 'wall' or 'sim', got {o.clock!r}")
+        if o.clock == "sim" and o.external:
+            raise FleetError(
+                "--clock sim paces tcpf's own simulators; vehicles attached with --external "
+                "run on their own clocks"
+            )
+        if o.clock == "sim" and o.zenoh_credentials_file is not None:
+            raise FleetError("--clock sim runs on a loopback router without credentials")
         if (o.zenoh_user is None) != (o.zenoh_password_file is None):
             raise FleetError("zenoh_user and zenoh_password_file go together")
         if o.zenoh_credentials_file is not None and o.zenoh_user is None:
@@ -196,7 +216,14 @@ class FleetLauncher:
         if o.zenoh_user is not None:
             assert o.zenoh_password_file is not None
             settings = settings.with_password_file(o.zenoh_user, o.zenoh_password_file)
-        self.session = FleetSession(self.fleet, settings, clock=self.clock.monotonic)
+        # Telemetry (health) and events: what a ground station of the launcher's session
+        # (make demo, the tests) reads; not the agents' 100 Hz γ.
+        self.session = FleetSession(
+            self.fleet,
+            settings,
+            clock=self.clock.monotonic,
+            receive=("*/telemetry", "*/event", "mission/event"),
+        )
         self.session.on(Telemetry, self._on_telemetry)
         self.session.on_join(lambda v: self._set_alive(v, True))
         self.session.on_leave(lambda v: self._set_alive(v, False))
@@ -218,8 +245,49 @@ class FleetLauncher:
             h.position_known = not math.isnan(body.position_enu_m[0])
             h.phase = int(body.phase)
 
+    def _clock_participants(self) -> list[str]:
+        """``role/name`` of every participant of the fleet clock the launcher starts."""
+        ids = list(self.scenario.vehicle_ids)
+        o = self.options
+        if o.cohost or o.cohost_sims:
+            sims = [f"vehicle/vehicles-{ids[0]}-{ids[-1]}"]
+        else:
+            sims = [f"vehicle/vehicle-{v}" for v in ids]
+        if o.cohost:
+            agents = [f"agent/agents-{'-'.join(map(str, ids))}"[:70]]
+        else:
+            agents = [f"agent/agent-{v}" for v in ids]
+        return sims + agents
+
+    def _start_clock(self) -> None:
+        """The fleet clock's authority (``--clock sim``), before any participant."""
+        o = self.options
+        step_ms = 1000.0 / self.scenario.agent.coord_rate_hz
+        argv = [
+            o.python,
+            "-m",
+            "tcpf_gcs.fleet.cli",
+            "clock",
+            "--fleet",
+            self.fleet,
+            "--port-offset",
+            str(self.plan.offset),
+            "--step-ms",
+            repr(step_ms),
+            "--speed",
+            "max" if o.speed is None else repr(o.speed),
+            "--ack-timeout-s",
+            repr(o.ack_timeout_s),
+        ]
+        for who in self._clock_participants():
+            argv += ["--expect", who]
+        clock = self.supervisor.start(CLOCK, argv, ready=CLOCK_READY)
+        self._wait_ready([(clock, 1)], "fleet clock")
+
     def _common(self, rt_priority: int | None) -> list[str]:
         args = ["--scenario", str(self.scenario_path), "--port-offset", str(self.plan.offset)]
+        if self.options.clock == "sim":
+            args += ["--clock", "sim"]
         if self.options.signing_key_file is not None:
             args += ["--signing-key-file", str(self.options.signing_key_file)]
         if rt_priority is not None:
@@ -317,6 +385,8 @@ class FleetLauncher:
         t_start = time.monotonic()
         try:
             self._start_router()
+            if self.options.clock == "sim":
+                self._start_clock()
             # Start simulators and agents together: an agent waits for its vehicle's heartbeat.
             sims = [] if self.options.external else self._start_sims()
             agents = self._start_agents()
@@ -368,6 +438,8 @@ class FleetLauncher:
             "port_offset": self.plan.offset,
             "zenoh_router": self.plan.zenoh_endpoint(),
             "launcher_pid": os.getpid(),
+            "clock": self.options.clock,
+            "speed": self.options.speed if self.options.clock == "sim" else None,
             "processes": {n: p.pid for n, p in self.supervisor.processes.items()},
             "commands": {n: shlex.join(p.argv) for n, p in self.supervisor.processes.items()},
             "bring_up_s": self.bring_up_s,
@@ -393,15 +465,17 @@ class FleetLauncher:
             self.exits.append(e)
             for cb in self.on_exit:
                 cb(e)
-            if self.options.restart and self.session is not None:
-                self.supervisor.restart(e.name)
+            if self.options.restart and self.session is not None and e.name != CLOCK:
+                self.supervisor.restart(e.name)  # a stopped clock stops the fleet instead
         return exited
 
     def down(self, timeout_s: float = 8.0) -> None:
-        """Stop agents first (they write their logs), then simulators, the launcher's session
-        and last the router."""
+        """Stop the fleet clock (the fleet stands still), the agents (they write their logs),
+        then the simulators, the launcher's session and last the router."""
         self.supervisor.stop_all(
-            timeout_s, order=lambda n: 0 if "agent" in n else 1, keep=(ROUTER,)
+            timeout_s,
+            order=lambda n: -1 if n == CLOCK else 0 if "agent" in n else 1,
+            keep=(ROUTER,),
         )
         if self.session is not None:
             self.session.close()

@@ -13,12 +13,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from tcpf_gcs.clock import SystemClock, WaitClock
 from tcpf_gcs.gcs.fleet_view import FleetView, VehicleSnapshot
 from tcpf_gcs.gcs.pacing import GammaSample, OnTimePacer
 from tcpf_gcs.scenario import Scenario
-from tcpf_gcs.wire import AgentPhase, Command, EventLevel, LandedState, Reply
+from tcpf_gcs.wire import AgentPhase, Command, EventLevel, LandedState, Reply, ReplyStatus
 
-__all__ = ["MissionError", "MissionOutcome", "run_mission", "start_points_enu"]
+__all__ = ["MissionError", "MissionOutcome", "fleet_command", "run_mission", "start_points_enu"]
 
 Progress = Callable[[str], None]
 
@@ -59,6 +60,7 @@ def _check(replies: dict[int, Reply], step: str) -> None:
 
 
 def _wait(
+    clock: WaitClock,
     view: FleetView,
     ids: list[int],
     ok: Callable[[Any], bool],
@@ -66,15 +68,36 @@ def _wait(
     what: str,
     poll_s: float = 0.05,
 ) -> None:
-    deadline = time.monotonic() + timeout_s
-    while True:
+    pending: list[int] = []
+
+    def done() -> bool:
         snap = view.snapshot()
-        pending = [v for v in ids if v not in snap or not ok(snap[v].telemetry)]
-        if not pending:
-            return
-        if time.monotonic() > deadline:
-            raise MissionError(f"{what}: vehicle(s) {pending} not there after {timeout_s:.0f} s")
-        time.sleep(poll_s)
+        pending[:] = [v for v in ids if v not in snap or not ok(snap[v].telemetry)]
+        return not pending
+
+    if not clock.wait_until(done, timeout_s, poll_s):
+        raise MissionError(f"{what}: vehicle(s) {pending} not there after {timeout_s:.0f} s")
+
+
+def fleet_command(
+    session: Any, clock: WaitClock, ids: list[int], cmd: Command, timeout_s: float
+) -> dict[int, Reply]:
+    """Send ``cmd`` to ``ids`` and wait for the replies on ``clock`` (on the fleet clock the
+    wait is ticks of the fleet: a ground station that blocked would stop the fleet's time)."""
+    slack = float(getattr(clock, "query_slack_s", 0.0))
+    fut = session.command_async(ids, cmd, timeout_s=timeout_s + slack)
+    if clock.wait_until(fut.done, timeout_s + (1.0 if slack else 0.5), poll_s=0.01):
+        replies: dict[int, Reply] = fut.result()
+        return replies
+    what = cmd.describe()
+    return {
+        v: Reply(
+            ReplyStatus.TIMEOUT,
+            cmd.code,
+            f"vehicle {v}: no answer to {what} within {timeout_s:g} s",
+        )
+        for v in ids
+    }
 
 
 def run_mission(
@@ -88,8 +111,11 @@ def run_mission(
     hold_after_s: float = 1.0,
     takeoff_alt_m: float = 5.0,
     fly_for_s: float | None = None,
-    wall_ns: Callable[[], int] = time.time_ns,
+    clock: WaitClock | None = None,
     pacer: OnTimePacer | None = None,
+    settle_m: float | None = 0.05,
+    settle_m_s: float = 0.05,
+    settle_timeout_s: float = 30.0,
 ) -> MissionOutcome:
     """Fly ``scenario`` with the agents reachable through ``session``.
 
@@ -97,6 +123,10 @@ def run_mission(
     then PREPARE flies each in OFFBOARD to its start point; mission time 0 is announced
     ``start_lead_s`` ahead. With a ``pacer`` (on-time mode), its pace changes are sent to
     every vehicle during the flight (a refused change is reported, the mission goes on).
+    ``clock`` is the fleet's (default the wall clock): every wait and mission time 0 are in
+    its time. After PREPARE, mission time 0 is announced only once every vehicle has settled
+    within ``settle_m`` and ``settle_m_s`` of its start point (None: as soon as all are READY),
+    for at most ``settle_timeout_s`` (then with a warning).
 
     Raises
     ------
@@ -107,6 +137,10 @@ def run_mission(
     ids = list(scenario.vehicle_ids)
     out = MissionOutcome()
     t_f = scenario.mission.t_f_s
+    clk: WaitClock = clock if clock is not None else SystemClock()
+
+    def command(cmd: Command, timeout_s: float) -> dict[int, Reply]:
+        return fleet_command(session, clk, ids, cmd, timeout_s)
 
     def step(name: str, fn: Callable[[], None]) -> None:
         t = time.monotonic()
@@ -116,12 +150,13 @@ def run_mission(
         out.steps_s[name] = time.monotonic() - t
 
     def arm() -> None:
-        _check(session.command(ids, Command.arm(), timeout_s=3.0), "ARM")
+        _check(command(Command.arm(), 3.0), "ARM")
 
     def takeoff() -> None:
         alt = takeoff_alt_m
-        _check(session.command(ids, Command.takeoff(alt), timeout_s=3.0), "TAKEOFF")
+        _check(command(Command.takeoff(alt), 3.0), "TAKEOFF")
         _wait(
+            clk,
             view,
             ids,
             lambda t: (
@@ -134,18 +169,46 @@ def run_mission(
         )
 
     def prepare() -> None:
-        _check(session.command(ids, Command.prepare(), timeout_s=6.0), "PREPARE")
-        _wait(view, ids, lambda t: t.phase == AgentPhase.READY, 90.0, "at the start points")
+        _check(command(Command.prepare(), 6.0), "PREPARE")
+        _wait(clk, view, ids, lambda t: t.phase == AgentPhase.READY, 90.0, "at the start points")
+        if settle_m is None:
+            return
+        # READY is "within a metre and slower than 0.5 m/s": hold until the fleet has settled
+        # at the start points, so that mission time 0 starts from the scenario's initial state
+        # (its offsets), not from wherever the approach happens to be.
+        starts = start_points_enu(scenario)
+
+        def settled(v: int, t: Any) -> bool:
+            return (
+                math.dist(t.position_enu_m, starts[v]) <= settle_m
+                and math.hypot(*t.velocity_enu_m_s) <= settle_m_s
+            )
+
+        pending: list[int] = []
+
+        def done() -> bool:
+            snap = view.snapshot()
+            pending[:] = [v for v in ids if v not in snap or not settled(v, snap[v].telemetry)]
+            return not pending
+
+        if not clk.wait_until(done, settle_timeout_s):
+            text = (
+                f"vehicle(s) {pending} not settled within {settle_m:g} m and {settle_m_s:g} m/s "
+                f"of their start points after {settle_timeout_s:g} s: starting anyway"
+            )
+            view.record(EventLevel.WARNING, f"GCS: {text}")
+            progress(text)
 
     def start() -> None:
-        out.t0_utc_ns = wall_ns() + round(start_lead_s * 1e9)
-        _check(session.command(ids, Command.start(out.t0_utc_ns), timeout_s=2.0), "START")
+        out.t0_utc_ns = clk.wall_ns() + round(start_lead_s * 1e9)
+        _check(command(Command.start(out.t0_utc_ns), 2.0), "START")
 
     def fly() -> None:
-        deadline = time.monotonic() + start_lead_s + 2.5 * t_f
         before: dict[int, tuple[float, float]] = {}  # last (mission time, γ) with γ < t_f
         last_report = -math.inf
-        while True:
+
+        def finished() -> bool:
+            nonlocal last_report
             snap = view.snapshot()
             for v in ids:
                 s = snap.get(v)
@@ -165,7 +228,7 @@ def run_mission(
                 else:
                     out.arrival_s[v] = t
             if len(out.arrival_s) == len(ids):
-                return
+                return True
             gone = sorted(
                 v
                 for v in ids
@@ -181,7 +244,7 @@ def run_mission(
             if fly_for_s is not None:
                 now_mt = max((snap[v].mission_time_s for v in ids if v in snap), default=-1.0)
                 if now_mt >= fly_for_s:
-                    return
+                    return True
             if pacer is not None:
                 pace(snap)
             # γ_i − t_i removes the skew between snapshots taken at different instants.
@@ -197,10 +260,11 @@ def run_mission(
                     f"mission time {mt:5.1f} s: coordination error "
                     f"max|γ_i − γ_j| ≈ {(max(lag) - min(lag)) * 1000:.1f} ms"
                 )
-            if time.monotonic() > deadline:
-                missing = sorted(set(ids) - set(out.arrival_s))
-                raise MissionError(f"vehicle(s) {missing} did not arrive in time")
-            time.sleep(0.02)
+            return False
+
+        if not clk.wait_until(finished, start_lead_s + 2.5 * t_f, poll_s=0.02):
+            missing = sorted(set(ids) - set(out.arrival_s))
+            raise MissionError(f"vehicle(s) {missing} did not arrive in time")
 
     def pace(snap: dict[int, VehicleSnapshot]) -> None:
         assert pacer is not None
@@ -219,7 +283,7 @@ def run_mission(
         if decision is None:
             return
         cmd = Command.pace(decision.rate, decision.at_mission_time_s)
-        replies = session.command(ids, cmd, timeout_s=1.0)
+        replies = command(cmd, 1.0)
         bad = sorted(v for v, r in replies.items() if not r.ok)
         text = f"on time: γ̇_d = {decision.rate:.3f} from t = {decision.at_mission_time_s:.2f} s"
         if bad:
@@ -236,15 +300,13 @@ def run_mission(
         step("start", start)
         step("fly", fly)
         if fly_for_s is not None:
-            _check(session.command(ids, Command.hold(), timeout_s=3.0), "HOLD")
+            _check(command(Command.hold(), 3.0), "HOLD")
             return out
-        time.sleep(hold_after_s)
+        clk.sleep(hold_after_s)
         if land:
-            step(
-                "land", lambda: _check(session.command(ids, Command.land(), timeout_s=3.0), "LAND")
-            )
+            step("land", lambda: _check(command(Command.land(), 3.0), "LAND"))
     except MissionError as exc:
         view.record(EventLevel.ERROR, f"GCS: {exc}")
-        session.command(ids, Command.hold(), timeout_s=2.0)
+        command(Command.hold(), 2.0)
         raise
     return out
