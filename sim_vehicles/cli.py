@@ -158,11 +158,10 @@ def _join_clock(
     """A participant of the fleet clock for these vehicles (a Zenoh client of the fleet's
     loopback router), joined."""
     from tcpf_gcs.fleetclock.participant import TickParticipant
-    from tcpf_gcs.fleetclock.protocol import ParticipantId
+    from tcpf_gcs.fleetclock.protocol import ParticipantId, participant_name
     from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
 
-    ids = [v.vehicle_id for v in vehicles]
-    name = f"vehicle-{ids[0]}" if len(ids) == 1 else f"vehicles-{ids[0]}-{ids[-1]}"
+    name = participant_name("vehicle", [v.vehicle_id for v in vehicles])
     session = FleetSession(
         fleet,
         ZenohSettings.loopback_client(plan.zenoh(0)),
@@ -284,6 +283,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             finally:
                 participant.leave()
                 participant.session.close()
+            doc = {**participant.stats.as_dict(), "work_s": host.tick_histogram.total_s}
+            print(f"{PREFIX} clock {json.dumps(doc)}", flush=True)
     finally:
         for ep in endpoints:
             ep.close()

@@ -600,7 +600,7 @@ class FleetSession:
         self._ledger_of: dict[str, str] = {}  # Zenoh key -> ledger key
         # Held delivery (fleet clock): accepted samples wait for deliver_held().
         self._hold = False
-        self._held: list[tuple[tuple[int, int, int, int], type, Envelope, str]] = []
+        self._held: list[tuple[tuple[int, int, int, int], type, Envelope, str, str, int]] = []
         self._receive_patterns = tuple(patterns)
         self._clock_publishers: dict[str, zenoh.Publisher] = {}
         self._clock_entities: list[Any] = []
@@ -832,12 +832,19 @@ class FleetSession:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if self._closed:
             return
-        now = self._clock()
         key = str(sample.key_expr)
-        self._count_received(self._ledger_key(key))
+        ledger = self._ledger_key(key)
+        # Counted on the ledger once handled (held, handed to the handlers, or dropped), never
+        # before: a fleet-clock participant that sees the count reached relies on that.
+        if not self._take_sample(sample, key, ledger):
+            self._count_received(ledger)
+
+    def _take_sample(self, sample: zenoh.Sample, key: str, ledger: str) -> bool:
+        """Validate and hand over (or hold) one sample; True if it was held (and counted)."""
+        now = self._clock()
         if sample.kind != zenoh.SampleKind.PUT:
             self._drop(DropReason.FOREIGN_KEY, f"{key}: a DELETE sample")
-            return
+            return False
         route = self._routes.get(key)
         if route is None:
             route = parse_data_key(self._prefix, key)
@@ -845,27 +852,30 @@ class FleetSession:
                 self._routes[key] = route
         if route is None:
             self._drop(DropReason.FOREIGN_KEY, f"{key}: not a tcpf data key")
-            return
+            return False
         env, _ = self._validate(sample.payload.to_bytes(), key)
         if env is None:
-            return
+            return False
         problem = route_problem(route[0], route[1], env.header, env.body)
         if problem is not None:
             self._drop(problem[0], f"{key}: {problem[1]}")
-            return
+            return False
         kind = type(env.body)
         with self._lock:
             why = self._guard.admit(env.body.MSG_TYPE, env.header, route[0] or 0)
             if why is not None:
                 self._counts[DropReason.REPLAYED.value] += 1
                 self._last_drop = f"replayed: {key}: {why}"
-                return
+                return False
             self._accepted += 1
-            if self._hold:
+            if self._hold:  # held and counted in one step (deliver_held takes the same lock)
                 h = env.header
                 order = (h.sender_id, int(env.body.MSG_TYPE), h.epoch, h.seq)
-                self._held.append((order, kind, env, key))
-                return
+                got = self._ledger_received
+                arrival = got[ledger] = got.get(ledger, 0) + 1
+                self._held.append((order, kind, env, key, ledger, arrival))
+                self._received_cond.notify_all()
+                return True
             handlers = self._handlers.get(kind, ())
         if handlers:
             rx = Received(env, key, now)
@@ -874,6 +884,7 @@ class FleetSession:
                     handler(rx)
                 except Exception:
                     self._handler_failed(handler, key)
+        return False
 
     # -- the fleet clock's delivery ledger and held delivery ----------------------------------
 
@@ -885,11 +896,13 @@ class FleetSession:
             lk = self._ledger_of[key] = "z:" + rel
         return lk
 
-    def _count_received(self, ledger: str, n: int = 1) -> None:
+    def _count_received(self, ledger: str, n: int = 1) -> int:
+        """Count ``n`` arrivals under ``ledger``; the count now."""
         with self._received_cond:
             got = self._ledger_received
-            got[ledger] = got.get(ledger, 0) + n
+            count = got[ledger] = got.get(ledger, 0) + n
             self._received_cond.notify_all()
+            return count
 
     def ledger_sent(self) -> dict[str, int]:
         """What this session has sent, per ledger key (cumulative): Zenoh publications
@@ -941,16 +954,28 @@ class FleetSession:
         if not hold:
             self.deliver_held()
 
-    def deliver_held(self) -> int:
+    def deliver_held(self, upto: Mapping[str, int] | None = None) -> int:
         """Hand the held samples to their handlers now, in the calling thread, in a fixed
-        order (sender, type, epoch, sequence), stamped with the session clock now; how many."""
+        order (sender, type, epoch, sequence), stamped with the session clock now; how many.
+
+        ``upto`` maps ledger keys to arrival counts: of a key in it, only the samples that
+        arrived within that count are handed over (later ones stay held: what a peer sent in
+        the phase now under way, while this one works).
+        """
         with self._lock:
-            held, self._held = self._held, []
+            held = self._held
+            if upto:
+                keep = [h for h in held if h[4] in upto and h[5] > upto[h[4]]]
+                if keep:
+                    held = [h for h in held if not (h[4] in upto and h[5] > upto[h[4]])]
+                self._held = keep
+            else:
+                self._held = []
         if not held:
             return 0
         held.sort(key=lambda h: h[0])
         now = self._clock()
-        for _order, kind, env, key in held:
+        for _order, kind, env, key, _ledger, _arrival in held:
             handlers = self._handlers.get(kind, ())
             if handlers:
                 rx = Received(env, key, now)
@@ -1006,9 +1031,12 @@ class FleetSession:
             if not self._closed and sample.kind == zenoh.SampleKind.PUT:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
 
+        # Called on Zenoh's own thread (not through a Python thread of its own): the clock's
+        # callbacks are short, and a thread hop per phase is latency the whole fleet waits.
+        handler = zenoh.handlers.Callback(on_sample, indirect=False)
         with self._send_lock:
             self._check_open()
-            self._clock_entities.append(self._session.declare_subscriber(key_expr, on_sample))
+            self._clock_entities.append(self._session.declare_subscriber(key_expr, handler))
 
     def declare_clock_token(self, key: str) -> Callable[[], None]:
         """Declare a liveliness token on a clock key; returns its withdrawal."""
@@ -1231,8 +1259,15 @@ class FleetSession:
         if self._closed:
             query.drop()
             return
+        try:
+            self._take_query(vehicle_id, key, handler, query)
+        finally:  # counted once the handler has it (or it was refused)
+            self._count_received(self._ledger_key(key))
+
+    def _take_query(
+        self, vehicle_id: int, key: str, handler: CommandHandler, query: zenoh.Query
+    ) -> None:
         now = self._clock()
-        self._count_received(self._ledger_key(key))
 
         def bad(reason: DropReason | None, text: str, code: Any = None) -> None:
             if reason is not None:

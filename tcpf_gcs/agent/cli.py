@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import signal
 import sys
 from collections.abc import Sequence
@@ -24,7 +25,7 @@ from tcpf_gcs.agent.runtime import AgentHost, coord_receive_patterns
 from tcpf_gcs.clock import SystemClock
 from tcpf_gcs.config import ConfigError
 from tcpf_gcs.fleetclock.participant import ClockStall, TickClock, TickParticipant
-from tcpf_gcs.fleetclock.protocol import ParticipantId
+from tcpf_gcs.fleetclock.protocol import ParticipantId, participant_name
 from tcpf_gcs.ports import PortInUseError, PortPlan
 from tcpf_gcs.realtime import add_rt_priority_argument, apply_rt_priority
 from tcpf_gcs.scenario import load_scenario
@@ -200,6 +201,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if participant is not None:
             participant.leave()
         session.close()
+    if participant is not None:
+        doc = {**participant.stats.as_dict(), **host.clock_work}
+        print(f"tcpf-agent: clock {json.dumps(doc)}", flush=True)
     loop = host.stats.summary()
     print(
         f"tcpf-agent: stopped after {loop['ticks']} ticks; lateness p99 "
@@ -212,11 +216,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _join_clock(session: object, args: argparse.Namespace, clock: TickClock) -> TickParticipant:
     """Join the fleet clock as the agent(s) of ``args.vehicle``; wait (bounded) for the first
     phase, which sets ``clock``."""
-    ids = args.vehicle
-    name = f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{'-'.join(map(str, ids))}"[:64]
     participant = TickParticipant(
         session,
-        ParticipantId("agent", name),
+        ParticipantId("agent", participant_name("agent", args.vehicle)),
         clock=clock,
         stall_timeout_s=args.stall_timeout_s,
     )

@@ -696,6 +696,88 @@ class _Pending:
 # --------------------------------------------------------------------------- the link
 
 
+# ---------------------------------------------------------------------------------------------
+# The two messages that arrive every other tick, decoded without pymavlink's generic decoder
+# (a third of an agent's tick on the fleet clock): the same checks (CRC with the message's
+# CRC_EXTRA, MAVLink 2's trailing-zero truncation), fields by name as pymavlink gives them.
+
+
+class _FastMessage:
+    """A decoded message with the attributes pymavlink's message objects have for handlers."""
+
+    __slots__ = ("_src",)
+    MSG_ID = -1
+    NAME = ""
+    FIELDS: tuple[str, ...] = ()
+
+    def __init__(self, src: tuple[int, int], values: tuple[Any, ...]) -> None:
+        self._src = src
+        for name, value in zip(self.FIELDS, values, strict=True):
+            object.__setattr__(self, name, value)
+
+    def get_msgId(self) -> int:
+        return self.MSG_ID
+
+    def get_type(self) -> str:
+        return self.NAME
+
+    def get_srcSystem(self) -> int:
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:
+        return self._src[1]
+
+
+class _LocalPositionNed(_FastMessage):
+    __slots__ = ("time_boot_ms", "vx", "vy", "vz", "x", "y", "z")
+    MSG_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    NAME = "LOCAL_POSITION_NED"
+    FIELDS = ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz")
+
+
+class _AttitudeQuaternion(_FastMessage):
+    __slots__ = ("pitchspeed", "q1", "q2", "q3", "q4", "rollspeed", "time_boot_ms", "yawspeed")
+    MSG_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    NAME = "ATTITUDE_QUATERNION"
+    FIELDS = ("time_boot_ms", "q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed")
+
+
+_FAST: dict[int, tuple[bytes, struct.Struct, type[_FastMessage]]] = {
+    cls.MSG_ID: (bytes([pm.crc_extra]), struct.Struct(fmt), cls)
+    for cls, pm, fmt in (
+        (_LocalPositionNed, mavlink.MAVLink_local_position_ned_message, "<Iffffff"),
+        (_AttitudeQuaternion, mavlink.MAVLink_attitude_quaternion_message, "<Ifffffff"),
+    )
+}
+_BAD_CRC: Any = object()
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
+
+
+def _crc(data: bytes) -> int:
+    if _mcrf4xx is not None:
+        return int(_mcrf4xx(data, 0xFFFF))
+    return int(mavlink.x25crc(data).crc)
+
+
+def _fast_decode(frame: bytes) -> _FastMessage | None:
+    """``frame`` decoded if it is a MAVLink 2 frame of one of :data:`_FAST` (``_BAD_CRC`` if
+    its checksum is wrong); None: not one of them, for pymavlink's decoder."""
+    if frame[0] != 0xFD:
+        return None
+    spec = _FAST.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+    if spec is None:
+        return None
+    extra, unpacker, cls = spec
+    n = frame[1]
+    end = 10 + n
+    if _crc(frame[1:end] + extra) != frame[end] | frame[end + 1] << 8:
+        return _BAD_CRC  # type: ignore[no-any-return]
+    payload = frame[10:end]
+    if n < unpacker.size:  # MAVLink 2 drops trailing zero bytes
+        payload += bytes(unpacker.size - n)
+    return cls((frame[5], frame[6]), unpacker.unpack_from(payload))
+
+
 class MavlinkLink(VehicleLink):
     """MAVLink 2 over UDP to autopilot component 1 of system ``vehicle_id``.
 
@@ -1206,7 +1288,12 @@ class MavlinkLink(VehicleLink):
         """Decode, filter and handle one delimited frame; ``"bad_crc"`` to resynchronise."""
         c = self._c
         try:
-            msg = self._decoder.decode(bytearray(frame))
+            msg = _fast_decode(frame)
+            if msg is _BAD_CRC:
+                c.bad_crc += 1
+                return "bad_crc"
+            if msg is None:
+                msg = self._decoder.decode(bytearray(frame))
         except mavlink.MAVError as exc:
             reason = str(getattr(exc, "message", exc))
             if "CRC" in reason:

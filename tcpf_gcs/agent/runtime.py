@@ -124,6 +124,9 @@ class AgentHost:
             log = FlightLog(log_dir / str(vid)) if log_dir is not None else None
             self.agents[vid] = Agent(scenario, vid, link, transport, self.clock, log=log)
         self.stats = LoopStats()
+        self.clock_work = {"deliver_s": 0.0, "ticks_s": 0.0}
+        """On the fleet clock: wall time spent handing samples over (VEHICLES phases) and
+        ticking the agents (AGENTS phases)."""
         self._stop = threading.Event()
 
     def stop(self) -> None:
@@ -160,11 +163,11 @@ class AgentHost:
     def run_ticks(self, participant: TickParticipant, should_stop: Callable[[], bool]) -> LoopStats:
         """Run on the fleet clock (``--clock sim``) until ``should_stop()`` or the clock stops.
 
-        The host's :attr:`clock` must be the participant's :class:`TickClock`. In a VEHICLES
-        phase the agents take the Zenoh samples published in the previous AGENTS phase
-        (held by the session until then, handed over in a fixed order); in an AGENTS phase, at
-        the fleet time of the phase, they take their vehicles' datagrams and the ground
-        stations' commands of the VEHICLES phase, and every agent ticks once — the same
+        The host's :attr:`clock` must be the participant's :class:`TickClock`. In every
+        AGENTS phase, at its fleet time, the agents take their vehicles' datagrams and the
+        ground stations' commands of the VEHICLES phase before it, and the Zenoh samples their
+        peers published in the AGENTS phase before that (held by the session, handed over as
+        the ledger counts them, in a fixed order); then every agent ticks once — the same
         :meth:`Agent.tick` as on the wall clock.
         """
         from tcpf_gcs.fleetclock.participant import UdpSource
@@ -197,21 +200,23 @@ class AgentHost:
                 link.poll(now)
 
         udp = UdpSource(received, pump)
-        commands = lambda key: key.endswith("/cmd")  # noqa: E731
-        data = lambda key: not key.endswith("/cmd")  # noqa: E731
+        everything = lambda _key: True  # noqa: E731
+        work = self.clock_work
         while True:
             phase = participant.next_phase(should_stop)
             if phase is None:
                 break
-            if phase.kind is PhaseKind.VEHICLES:
-                participant.wait_delivered(phase, zenoh=data)
-                participant.deliver()
-            else:
-                participant.wait_delivered(phase, zenoh=commands, udp=udp)
-                t0 = time.perf_counter()
-                for a in agents:
-                    a.tick()
-                self.stats.record(0.0, time.perf_counter() - t0)
+            assert phase.kind is PhaseKind.AGENTS
+            participant.wait_delivered(phase, zenoh=everything, udp=udp)
+            t0 = time.perf_counter()
+            participant.deliver(phase)
+            t1 = time.perf_counter()
+            for a in agents:
+                a.tick()
+            busy = time.perf_counter() - t1
+            work["deliver_s"] += t1 - t0
+            work["ticks_s"] += busy
+            self.stats.record(0.0, busy)
             participant.ack(phase, sent())
         return self.stats
 

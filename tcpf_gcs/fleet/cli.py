@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tcpf_gcs.config import ConfigError
-from tcpf_gcs.fleet.launcher import CLOCK, FleetError, FleetLauncher, FleetOptions
+from tcpf_gcs.fleet.launcher import ROUTER, FleetError, FleetLauncher, FleetOptions
 from tcpf_gcs.ports import PortInUseError
 from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
 from tcpf_gcs.scenario import load_scenario
@@ -105,38 +105,35 @@ def build_parser() -> argparse.ArgumentParser:
         help="admit only the user:password lines of this file",
     )
     add_rt_priority_argument(router, "the router's threads")
-    clock = sub.add_parser(
-        "clock",
-        help="the fleet clock's authority of a --clock sim fleet (started by `up --clock sim`)",
+    router.add_argument(
+        "--clock-fleet",
+        metavar="FLEET",
+        help="also be the fleet clock's authority of this fleet (tcpf-fleet up --clock sim)",
     )
-    clock.add_argument("--fleet", required=True, help="fleet name")
-    clock.add_argument(
-        "--port-offset", type=int, default=0, help="PortPlan offset of the fleet's router"
+    router.add_argument(
+        "--clock-step-ms", type=float, default=10.0, help="tick length, ms (one agent period)"
     )
-    clock.add_argument(
-        "--step-ms", type=float, default=10.0, help="tick length, ms (one agent period)"
-    )
-    clock.add_argument(
-        "--speed",
+    router.add_argument(
+        "--clock-speed",
         type=_speed,
         default=None,
         help="fleet seconds per wall second at most, or 'max' (default: max)",
     )
-    clock.add_argument(
-        "--expect",
+    router.add_argument(
+        "--clock-expect",
         action="append",
         default=[],
         metavar="ROLE/NAME",
         help="a participant to wait for before tick 0 (repeatable), e.g. vehicle/vehicle-1",
     )
-    clock.add_argument(
-        "--ack-timeout-s",
+    router.add_argument(
+        "--clock-ack-timeout-s",
         type=float,
         default=10.0,
         help="bound on one participant's acknowledgement of a phase (default 10 s)",
     )
-    clock.add_argument(
-        "--join-timeout-s",
+    router.add_argument(
+        "--clock-join-timeout-s",
         type=float,
         default=60.0,
         help="bound on the expected participants joining (default 60 s)",
@@ -208,7 +205,7 @@ def _up(args: argparse.Namespace) -> int:
     try:
         while not stop.wait(0.2):
             for e in launcher.poll():
-                if e.name == CLOCK:  # it said why (a participant that hung): the fleet stops
+                if e.name == ROUTER and opts.clock == "sim":  # its clock stopped (it says why)
                     print(f"tcpf-fleet: {e.describe()}: the fleet stops", flush=True)
                     status = 1
                     stop.set()
@@ -278,9 +275,10 @@ def _router(args: argparse.Namespace) -> int:
         )
         if args.zenoh_config is not None:
             settings = ZenohSettings.from_file(args.zenoh_config, base=settings)
+        clock = _clock_settings(args) if args.clock_fleet is not None else None
         if args.rt_priority is not None:  # the router's threads, created next, inherit it
             set_thread_fifo(args.rt_priority)
-        router = ZenohRouter(settings)
+        router = ZenohRouter(settings) if clock is None else None
     except (ConfigError, ValueError) as exc:
         print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
         return 2
@@ -290,8 +288,11 @@ def _router(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    auth = ", user/password required" if settings.credentials_file is not None else ""
+    if clock is not None:
+        return _router_with_clock(args, settings, clock, stop, auth)
+    assert router is not None
     with router:
-        auth = ", user/password required" if settings.credentials_file is not None else ""
         endpoints = ", ".join(router.listen_endpoints())
         print(f"tcpf-fleet: Zenoh router listening on {endpoints}{auth}", flush=True)
         while not stop.wait(0.5):
@@ -300,46 +301,58 @@ def _router(args: argparse.Namespace) -> int:
     return 0
 
 
-def _clock(args: argparse.Namespace) -> int:
-    from tcpf_gcs.fleetclock.authority import ClockAuthority, ClockStopped
+def _clock_settings(args: argparse.Namespace) -> tuple[int, list[object]]:
+    """(step ns, expected participants) of ``--clock-*`` (ValueError naming the option)."""
     from tcpf_gcs.fleetclock.protocol import ParticipantId
-    from tcpf_gcs.ports import PortPlan
-    from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
 
+    expect: list[object] = []
+    for text in args.clock_expect:
+        role, sep, name = text.partition("/")
+        if not sep:
+            raise ValueError(f"--clock-expect {text!r}: give ROLE/NAME, e.g. vehicle/vehicle-1")
+        expect.append(ParticipantId(role, name))
+    step_ns = round(args.clock_step_ms * 1e6)
+    if step_ns <= 0:
+        raise ValueError(f"--clock-step-ms must be > 0, got {args.clock_step_ms}")
+    return step_ns, expect
+
+
+def _router_with_clock(
+    args: argparse.Namespace,
+    settings: object,
+    clock: tuple[int, list[object]],
+    stop: threading.Event,
+    auth: str,
+) -> int:
+    """The router whose own session is the fleet clock's authority: a phase and its
+    acknowledgements cross one router hop, not two (half the clock's latency)."""
+    from tcpf_gcs.fleetclock.authority import ClockAuthority, ClockStopped
+    from tcpf_gcs.zenoh_transport import FleetSession, TransportError
+
+    step_ns, expect = clock
     try:
-        expect = []
-        for text in args.expect:
-            role, sep, name = text.partition("/")
-            if not sep:
-                raise ValueError(f"--expect {text!r}: give ROLE/NAME, e.g. vehicle/vehicle-1")
-            expect.append(ParticipantId(role, name))
-        step_ns = round(args.step_ms * 1e6)
-        if step_ns <= 0:
-            raise ValueError(f"--step-ms must be > 0, got {args.step_ms}")
-        plan = PortPlan(offset=args.port_offset)
-        session = FleetSession(args.fleet, ZenohSettings.loopback_client(plan.zenoh(0)), receive=())
-    except ValueError as exc:
-        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
-        return 2
+        session = FleetSession(args.clock_fleet, settings, receive=())  # type: ignore[arg-type]
     except TransportError as exc:
         print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    except ValueError as exc:
+        print(f"tcpf-fleet: error: {exc}", file=sys.stderr)
+        return 2
     authority = ClockAuthority(
         session,
         step_ns=step_ns,
-        speed=args.speed,
-        expect=expect,
-        ack_timeout_s=args.ack_timeout_s,
-        join_timeout_s=args.join_timeout_s,
+        speed=args.clock_speed,
+        expect=expect,  # type: ignore[arg-type]
+        ack_timeout_s=args.clock_ack_timeout_s,
+        join_timeout_s=args.clock_join_timeout_s,
         log=lambda text: print(f"tcpf-fleet: {text}", flush=True),
     )
-    speed = "max" if args.speed is None else f"{args.speed:g}x"
+    endpoints = ", ".join(args.listen)
+    print(f"tcpf-fleet: Zenoh router listening on {endpoints}{auth}", flush=True)
+    speed = "max" if args.clock_speed is None else f"{args.clock_speed:g}x"
     print(
-        f"tcpf-fleet: fleet clock of {args.fleet!r} ready (tick {args.step_ms:g} ms, speed "
-        f"{speed}, waiting for {len(expect)} participants)",
+        f"tcpf-fleet: fleet clock of {args.clock_fleet!r} ready (tick "
+        f"{args.clock_step_ms:g} ms, speed {speed}, waiting for {len(expect)} participants)",
         flush=True,
     )
     status = 0
@@ -355,15 +368,20 @@ def _clock(args: argparse.Namespace) -> int:
             f"time in {st.wall_s:.2f} s ({st.real_time_factor:.2f}x real time)",
             flush=True,
         )
+        print(f"tcpf-fleet: clock {json.dumps(st.as_dict())}", flush=True)
         authority.close()
-        session.close()
+    if status == 0:  # keep routing until told to stop: the participants leave first
+        while not stop.wait(0.2):
+            pass
+    session.close()
+    print("tcpf-fleet: router stopped", flush=True)
     return status
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tcpf-fleet``."""
     args = build_parser().parse_args(argv)
-    commands = {"up": _up, "down": _down, "router": _router, "clock": _clock}
+    commands = {"up": _up, "down": _down, "router": _router}
     return commands[args.command](args)
 
 

@@ -50,8 +50,6 @@ __all__ = ["FleetError", "FleetLauncher", "FleetOptions", "VehicleHealth"]
 
 ROUTER = "zenoh router"
 ROUTER_READY = r"tcpf-fleet: Zenoh router listening on"
-CLOCK = "fleet clock"
-CLOCK_READY = r"tcpf-fleet: fleet clock of .* ready"
 SIM_READY = r"tcpf-sim-vehicle ready sysid="
 AGENT_READY = r"tcpf-agent: vehicle \d+ ready"
 
@@ -70,6 +68,9 @@ class FleetOptions:
     """One simulator process and one agent process for the whole fleet (for scale)."""
     cohost_sims: bool = False
     """One simulator process for the whole fleet, one agent process per vehicle."""
+    processes: int | None = None
+    """Simulators and agents each in this many processes (consecutive vehicles co-hosted);
+    None: one per vehicle (``cohost`` and ``cohost_sims`` win)."""
     external: tuple[str, ...] = ()
     """MAVLink URLs of already-running vehicles, one per vehicle in scenario order: no
     simulators are started and the agents attach to these."""
@@ -97,7 +98,7 @@ class FleetOptions:
     ``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` (docs/deployment.md § Real-time scheduling)."""
 
     clock: str = "wall"
-    """``wall``: real time; ``sim``: the fleet clock (a ``tcpf-fleet clock`` child) paces
+    """``wall``: real time; ``sim``: the fleet clock (hosted by the router child) paces
     simulators and agents tick by tick (:mod:`tcpf_gcs.fleetclock`)."""
     speed: float | None = None
     """On ``clock = "sim"``: fleet seconds per wall second at most (None: as fast as the
@@ -210,6 +211,19 @@ class FleetLauncher:
             argv += ["--zenoh-credentials-file", str(o.zenoh_credentials_file)]
         if o.rt_priority is not None:
             argv += ["--rt-priority", str(o.rt_priority)]
+        if o.clock == "sim":  # the router is also the fleet clock's authority
+            argv += [
+                "--clock-fleet",
+                self.fleet,
+                "--clock-step-ms",
+                repr(1000.0 / self.scenario.agent.coord_rate_hz),
+                "--clock-speed",
+                "max" if o.speed is None else repr(o.speed),
+                "--clock-ack-timeout-s",
+                repr(o.ack_timeout_s),
+            ]
+            for who in self._clock_participants():
+                argv += ["--clock-expect", who]
         router = self.supervisor.start(ROUTER, argv, ready=ROUTER_READY)
         self._wait_ready([(router, 1)], "fleet Zenoh router")
         settings = ZenohSettings.loopback_client(port, connect_timeout_s=o.ready_timeout_s)
@@ -245,44 +259,47 @@ class FleetLauncher:
             h.position_known = not math.isnan(body.position_enu_m[0])
             h.phase = int(body.phase)
 
-    def _clock_participants(self) -> list[str]:
-        """``role/name`` of every participant of the fleet clock the launcher starts."""
+    def _groups(self, role: str) -> list[list[int]]:
+        """The vehicle ids of each ``tcpf-sim-vehicle`` (``role = "vehicle"``) or
+        ``tcpf-agent`` (``"agent"``) process, in scenario order (consecutive chunks)."""
         ids = list(self.scenario.vehicle_ids)
         o = self.options
-        if o.cohost or o.cohost_sims:
-            sims = [f"vehicle/vehicles-{ids[0]}-{ids[-1]}"]
+        if o.cohost or (role == "vehicle" and o.cohost_sims):
+            k = 1
+        elif o.processes is not None:
+            k = min(o.processes, len(ids))
         else:
-            sims = [f"vehicle/vehicle-{v}" for v in ids]
-        if o.cohost:
-            agents = [f"agent/agents-{'-'.join(map(str, ids))}"[:70]]
-        else:
-            agents = [f"agent/agent-{v}" for v in ids]
-        return sims + agents
+            k = len(ids)
+        size, extra = divmod(len(ids), k)
+        out, at = [], 0
+        for g in range(k):
+            n = size + (1 if g < extra else 0)
+            out.append(ids[at : at + n])
+            at += n
+        if role == "vehicle":
+            for g in out:
+                if g != list(range(g[0], g[0] + len(g))):
+                    raise FleetError("co-hosted simulators need consecutive vehicle ids")
+        return out
 
-    def _start_clock(self) -> None:
-        """The fleet clock's authority (``--clock sim``), before any participant."""
-        o = self.options
-        step_ms = 1000.0 / self.scenario.agent.coord_rate_hz
-        argv = [
-            o.python,
-            "-m",
-            "tcpf_gcs.fleet.cli",
-            "clock",
-            "--fleet",
-            self.fleet,
-            "--port-offset",
-            str(self.plan.offset),
-            "--step-ms",
-            repr(step_ms),
-            "--speed",
-            "max" if o.speed is None else repr(o.speed),
-            "--ack-timeout-s",
-            repr(o.ack_timeout_s),
+    @staticmethod
+    def _process_name(role: str, group: list[int], n_all: int) -> str:
+        what = "simulator" if role == "vehicle" else "agent"
+        if len(group) == 1:
+            return f"vehicle {group[0]} {what}"
+        if len(group) == n_all:
+            return f"{what}s"
+        return f"{what}s {group[0]}-{group[-1]}"
+
+    def _clock_participants(self) -> list[str]:
+        """``role/name`` of every participant of the fleet clock the launcher starts."""
+        from tcpf_gcs.fleetclock.protocol import participant_name
+
+        return [
+            f"{role}/{participant_name(role, g)}"
+            for role in ("vehicle", "agent")
+            for g in self._groups(role)
         ]
-        for who in self._clock_participants():
-            argv += ["--expect", who]
-        clock = self.supervisor.start(CLOCK, argv, ready=CLOCK_READY)
-        self._wait_ready([(clock, 1)], "fleet clock")
 
     def _common(self, rt_priority: int | None) -> list[str]:
         args = ["--scenario", str(self.scenario_path), "--port-offset", str(self.plan.offset)]
@@ -299,65 +316,32 @@ class FleetLauncher:
         params = [
             a for k, v in self.scenario.autopilot_params.items() for a in ("--param", f"{k}={v}")
         ]
-        ids = list(self.scenario.vehicle_ids)
         started = []
-        if self.options.cohost or self.options.cohost_sims:
-            if ids != list(range(ids[0], ids[0] + len(ids))):
-                raise FleetError("--cohost needs consecutive vehicle ids")
-            argv = [
-                py,
-                "-m",
-                "sim_vehicles.cli",
-                "--instance",
-                str(ids[0] - 1),
-                "--count",
-                str(len(ids)),
-                *self._common(self.options.sim_rt_priority),
-                *params,
-            ]
-            started.append((self.supervisor.start("simulators", argv, ready=SIM_READY), len(ids)))
-        else:
-            for vid in ids:
-                argv = [
-                    py,
-                    "-m",
-                    "sim_vehicles.cli",
-                    "--instance",
-                    str(vid - 1),
-                    *self._common(self.options.sim_rt_priority),
-                    *params,
-                ]
-                p = self.supervisor.start(f"vehicle {vid} simulator", argv, ready=SIM_READY)
-                started.append((p, 1))
+        n = self.scenario.n
+        for group in self._groups("vehicle"):
+            argv = [py, "-m", "sim_vehicles.cli", "--instance", str(group[0] - 1)]
+            if len(group) > 1:
+                argv += ["--count", str(len(group))]
+            argv += [*self._common(self.options.sim_rt_priority), *params]
+            name = self._process_name("vehicle", group, n)
+            started.append((self.supervisor.start(name, argv, ready=SIM_READY), len(group)))
         return started
 
     def _start_agents(self) -> list[tuple[ManagedProcess, int]]:
         py = self.options.python
-        ids = list(self.scenario.vehicle_ids)
         logs = ["--log-dir", str(self.run_dir / "vehicles")]
         if self.options.zenoh_user is not None:
             logs += ["--zenoh-user", self.options.zenoh_user]
             logs += ["--zenoh-password-file", str(self.options.zenoh_password_file)]
-        ext = list(self.options.external)
+        ext = dict(zip(self.scenario.vehicle_ids, self.options.external, strict=False))
         started = []
-        if self.options.cohost:
+        n = self.scenario.n
+        for group in self._groups("agent"):
             argv = [py, "-m", "tcpf_gcs.agent.cli", *self._common(self.options.rt_priority), *logs]
-            for k, vid in enumerate(ids):
-                argv += ["--vehicle", str(vid)] + (["--mavlink", ext[k]] if ext else [])
-            started.append((self.supervisor.start("agents", argv, ready=AGENT_READY), len(ids)))
-        else:
-            for k, vid in enumerate(ids):
-                argv = [
-                    py,
-                    "-m",
-                    "tcpf_gcs.agent.cli",
-                    *self._common(self.options.rt_priority),
-                    *logs,
-                    "--vehicle",
-                    str(vid),
-                ] + (["--mavlink", ext[k]] if ext else [])
-                p = self.supervisor.start(f"vehicle {vid} agent", argv, ready=AGENT_READY)
-                started.append((p, 1))
+            for vid in group:
+                argv += ["--vehicle", str(vid)] + (["--mavlink", ext[vid]] if ext else [])
+            name = self._process_name("agent", group, n)
+            started.append((self.supervisor.start(name, argv, ready=AGENT_READY), len(group)))
         return started
 
     def _wait_ready(self, started: list[tuple[ManagedProcess, int]], what: str) -> None:
@@ -385,8 +369,6 @@ class FleetLauncher:
         t_start = time.monotonic()
         try:
             self._start_router()
-            if self.options.clock == "sim":
-                self._start_clock()
             # Start simulators and agents together: an agent waits for its vehicle's heartbeat.
             sims = [] if self.options.external else self._start_sims()
             agents = self._start_agents()
@@ -465,17 +447,16 @@ class FleetLauncher:
             self.exits.append(e)
             for cb in self.on_exit:
                 cb(e)
-            if self.options.restart and self.session is not None and e.name != CLOCK:
-                self.supervisor.restart(e.name)  # a stopped clock stops the fleet instead
+            stops_fleet = e.name == ROUTER and self.options.clock == "sim"
+            if self.options.restart and self.session is not None and not stops_fleet:
+                self.supervisor.restart(e.name)  # a stopped fleet clock stops the fleet
         return exited
 
     def down(self, timeout_s: float = 8.0) -> None:
-        """Stop the fleet clock (the fleet stands still), the agents (they write their logs),
-        then the simulators, the launcher's session and last the router."""
+        """Stop the agents first (they write their logs), then simulators, the launcher's
+        session and last the router (on ``--clock sim`` also the fleet clock)."""
         self.supervisor.stop_all(
-            timeout_s,
-            order=lambda n: -1 if n == CLOCK else 0 if "agent" in n else 1,
-            keep=(ROUTER,),
+            timeout_s, order=lambda n: 0 if "agent" in n else 1, keep=(ROUTER,)
         )
         if self.session is not None:
             self.session.close()

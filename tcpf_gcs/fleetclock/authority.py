@@ -1,7 +1,9 @@
 """The fleet clock's authority: it issues phases and waits for every participant's ack.
 
-:class:`ClockAuthority` is the process ``tcpf-fleet clock`` (a child of ``tcpf-fleet up
---clock sim``). It waits until every expected participant has joined (liveliness tokens
+:class:`ClockAuthority` runs in the fleet's router process (``tcpf-fleet router
+--clock-fleet``, started by ``tcpf-fleet up --clock sim``), on the router's own session, so
+that a phase reaches the participants and their acknowledgements come back across one router
+hop. It waits until every expected participant has joined (liveliness tokens
 ``@clock/p/<role>/<name>``), then runs tick after tick: it publishes a phase with the delivery
 ledger, waits until each participant counted in it has acknowledged (asking again every
 second), adds what they report to the ledger, and goes on — with ``speed`` no faster than that
@@ -21,7 +23,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from tcpf_gcs.fleetclock.protocol import (
@@ -60,8 +62,6 @@ class AuthorityStats:
     """Wall time from tick 0 to the end."""
     fleet_s: float = 0.0
     """Fleet time advanced, s."""
-    waiting_s: float = 0.0
-    """Wall time spent waiting for acknowledgements."""
     pacing_s: float = 0.0
     """Wall time spent holding to ``speed``."""
     joined: list[str] = field(default_factory=list)
@@ -71,6 +71,10 @@ class AuthorityStats:
     def real_time_factor(self) -> float:
         """Fleet seconds per wall second over the run (NaN before tick 1)."""
         return float("nan") if self.wall_s <= 0 else self.fleet_s / self.wall_s
+
+    def as_dict(self) -> dict[str, object]:
+        """Field → value, with the real-time factor."""
+        return {**asdict(self), "real_time_factor": self.real_time_factor}
 
 
 class ClockAuthority:
@@ -134,6 +138,14 @@ class ClockAuthority:
         self._ledger: dict[str, int] = {}
         self._rebase: set[str] = set()
         self._departed: list[ParticipantId] = []
+        self._next: tuple[int, PhaseKind] | None = None  # the phase to issue after the current
+        self._payload = b""  # the current phase, encoded (asked again with it)
+        self._issued_at = self._asked_at = 0.0
+        self._held_until: float | None = None  # paced: the next tick is issued at this time
+        self._held_since = 0.0
+        self._wall0 = 0.0
+        self._max_ticks: int | None = None
+        self._finished = False
         self.stats = AuthorityStats()
         self._withdraw = session.declare_clock_token(authority_key(prefix))
         session.watch_clock_tokens(f"{clock_prefix(prefix)}/p/*/*", self._on_token)
@@ -146,6 +158,7 @@ class ClockAuthority:
         who = parse_token_key(self._prefix, key)
         if who is None:
             return
+        payload = None
         with self._cond:
             if alive:
                 self._alive.add(who)
@@ -156,7 +169,9 @@ class ClockAuthority:
                     self._pending.discard(who)
                     self._departed.append(who)
                     self._rebase |= set(self._sent.get(who, {}))
+                    payload = self._advance_locked()
             self._cond.notify_all()
+        self._publish(payload)
 
     def _on_ack(self, key: str, payload: bytes) -> None:
         who = parse_token_key(self._prefix, key)
@@ -166,6 +181,7 @@ class ClockAuthority:
             ack = decode_ack(payload)
         except ValueError:
             return
+        nxt = None
         with self._cond:
             mine = self._sent.setdefault(who, {})
             ledger = self._ledger
@@ -184,7 +200,11 @@ class ClockAuthority:
                 self._pending.discard(who)
                 self.stats.acks += 1
                 if not self._pending:
+                    # The next phase goes out from here, on the acknowledgement's own thread:
+                    # waking the main thread for it would add a thread hop to every phase.
+                    nxt = self._advance_locked()
                     self._cond.notify_all()
+        self._publish(nxt)
 
     def _info(self) -> bytes:
         with self._cond:
@@ -241,38 +261,90 @@ class ClockAuthority:
             raise
 
     def _loop(self, should_stop: Callable[[], bool], max_ticks: int | None) -> str:
-        wall0 = self._wall()
-        step_s = self.step_ns * 1e-9
-        k = 0
+        """Issue tick 0, then watch: phases follow one another from the acknowledgements'
+        callbacks (:meth:`_advance_locked`); this thread holds to ``speed``, asks again for
+        late acknowledgements, and stops the clock on a timeout, ``max_ticks`` or a stop."""
         st = self.stats
+        with self._cond:
+            self._wall0 = self._wall()
+            self._max_ticks = max_ticks
+            self._next = (0, PhaseKind.VEHICLES)
+            payload = self._advance_locked()
+        self._publish(payload)
         while True:
             if should_stop():
                 return self._stop("the fleet clock was stopped")
-            if max_ticks is not None and k >= max_ticks:
-                return self._stop(f"the fleet clock ran its {max_ticks} ticks")
-            if self.speed is not None:
-                target = wall0 + k * step_s / self.speed
+            payload = None
+            with self._cond:
+                cur = self._current
                 now = self._wall()
-                if target > now:
-                    time.sleep(target - now)
-                    st.pacing_s += target - now
-            for kind in (PhaseKind.VEHICLES, PhaseKind.AGENTS):
-                self._run_phase(k, kind)
-            k += 1
-            st.ticks = k
-            st.fleet_s = k * step_s
-            st.wall_s = self._wall() - wall0
+                st.wall_s = now - self._wall0
+                if self._finished:
+                    break
+                if self._held_until is not None:  # paced: the next tick waits for its time
+                    if now >= self._held_until:
+                        st.pacing_s += now - self._held_since
+                        self._held_until = None
+                        payload = self._advance_locked(pace=False)
+                    else:
+                        self._cond.wait(min(self._held_until - now, 0.2))
+                        continue
+                elif cur is not None and self._pending:
+                    waited = now - self._issued_at
+                    if waited > self.ack_timeout_s:
+                        late = ", ".join(p.describe() for p in sorted(self._pending))
+                        raise ClockStopped(
+                            f"fleet clock: {late} did not acknowledge tick {cur.tick} "
+                            f"({cur.kind.name}, fleet time "
+                            f"{(cur.t_ns - self.epoch_ns) * 1e-9:.2f} s) within "
+                            f"{self.ack_timeout_s:g} s: stopping the fleet"
+                        )
+                    if now - self._asked_at >= _ASK_AGAIN_S:
+                        self._asked_at = now
+                        st.asked_again += 1
+                        payload = self._payload
+                    else:
+                        self._cond.wait(0.2)
+                        continue
+                else:
+                    self._cond.wait(0.2)
+                    continue
+            self._publish(payload)
+        return self._stop(f"the fleet clock ran its {max_ticks} ticks")
 
-    def _run_phase(self, k: int, kind: PhaseKind) -> None:
-        t_ns = self.epoch_ns + (k + int(kind)) * self.step_ns
-        with self._cond:
+    def _advance_locked(self, *, pace: bool = True) -> bytes | None:
+        """Issue the next phase (called with the lock held, once the current one is complete);
+        its payload to publish (None: nothing to publish now — paced, or finished)."""
+        st = self.stats
+        while True:
+            if self._next is None:
+                return None
+            k, kind = self._next
+            if kind is PhaseKind.VEHICLES:
+                st.ticks = k
+                st.fleet_s = k * self.step_ns * 1e-9
+                if self._max_ticks is not None and k >= self._max_ticks:
+                    self._finished = True
+                    self._cond.notify_all()
+                    return None
+                if pace and self.speed is not None:
+                    target = self._wall0 + k * self.step_ns * 1e-9 / self.speed
+                    now = self._wall()
+                    if target > now:
+                        self._held_until, self._held_since = target, now
+                        self._cond.notify_all()
+                        return None
+            pace = True
+            t_ns = self.epoch_ns + (k + int(kind)) * self.step_ns
             joined = sorted(self._alive - self._members)
             for p in joined:
                 self._members.add(p)
-                self.stats.joined.append(p.path)
+                st.joined.append(p.path)
+                self._log(f"fleet clock: {p.describe()} joined at tick {k}")
             for p in self._departed:
-                self.stats.left.append(p.path)
-            departed, self._departed = self._departed, []
+                st.left.append(p.path)
+                self._log(f"fleet clock: {p.describe()} left (its process ended) before tick {k}")
+            self._departed = []
             rebase, self._rebase = tuple(sorted(self._rebase)), set()
             phase = Phase(
                 tick=k,
@@ -285,37 +357,24 @@ class ClockAuthority:
                 joined=tuple(p.path for p in joined),
             )
             self._current = phase
-            self._pending = {p for p in self._members if kind in p.phases}
-        for p in joined:
-            self._log(f"fleet clock: {p.describe()} joined at tick {k}")
-        for p in departed:
-            self._log(f"fleet clock: {p.describe()} left (its process ended) before tick {k}")
-        payload = encode_phase(phase)
-        self.session.publish_clock(self._phase_key, payload)
-        self.stats.phases += 1
-        t_start = self._wall()
-        asked = t_start
-        with self._cond:
-            while self._pending:
-                now = self._wall()
-                if now - t_start > self.ack_timeout_s:
-                    late = ", ".join(p.describe() for p in sorted(self._pending))
-                    raise ClockStopped(
-                        f"fleet clock: {late} did not acknowledge tick {k} ({kind.name}, fleet "
-                        f"time {(t_ns - self.epoch_ns) * 1e-9:.2f} s) within "
-                        f"{self.ack_timeout_s:g} s: stopping the fleet"
-                    )
-                if now - asked >= _ASK_AGAIN_S:
-                    asked = now
-                    self.stats.asked_again += 1
-                    self._cond.release()
-                    try:
-                        self.session.publish_clock(self._phase_key, payload)
-                    finally:
-                        self._cond.acquire()
-                    continue
-                self._cond.wait(min(_ASK_AGAIN_S, 0.2))
-        self.stats.waiting_s += self._wall() - t_start
+            self._pending = {p for p in self._members if p.takes_part(k, kind)}
+            self._next = (
+                (k, PhaseKind.AGENTS)
+                if kind is PhaseKind.VEHICLES
+                else (
+                    k + 1,
+                    PhaseKind.VEHICLES,
+                )
+            )
+            self._payload = encode_phase(phase)
+            self._issued_at = self._asked_at = self._wall()
+            st.phases += 1
+            if self._pending or joined or rebase:  # a phase nobody takes part in is skipped
+                return self._payload
+
+    def _publish(self, payload: bytes | None) -> None:
+        if payload is not None:
+            self.session.publish_clock(self._phase_key, payload)
 
     def _stop(self, reason: str) -> str:
         """Tell every participant to stop (a final phase with the reason)."""

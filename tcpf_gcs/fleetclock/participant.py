@@ -44,6 +44,7 @@ __all__ = [
     "FleetClockGone",
     "FleetTime",
     "ParticipantClock",
+    "ParticipantStats",
     "TickClock",
     "TickParticipant",
     "UdpSource",
@@ -53,6 +54,33 @@ __all__ = [
 
 class ClockStall(RuntimeError):
     """What was sent to this participant did not arrive within the bound (keys named)."""
+
+
+@dataclass
+class ParticipantStats:
+    """Where a participant's wall time went (the fleet clock's overhead per participant)."""
+
+    phases: int = 0
+    """Phases acknowledged."""
+    phase_wait_s: float = 0.0
+    """Waiting for the next phase: the other participants' work and the protocol's latency."""
+    delivery_wait_s: float = 0.0
+    """Waiting for what the ledger says was sent to it (normally ~0: it is already there)."""
+    ack_s: float = 0.0
+    """Building and publishing acknowledgements."""
+
+    def as_dict(self) -> dict[str, float]:
+        """Field → value, and the per-phase means in ms."""
+        n = max(self.phases, 1)
+        return {
+            "phases": self.phases,
+            "phase_wait_s": self.phase_wait_s,
+            "delivery_wait_s": self.delivery_wait_s,
+            "ack_s": self.ack_s,
+            "phase_wait_ms_mean": 1e3 * self.phase_wait_s / n,
+            "delivery_wait_ms_mean": 1e3 * self.delivery_wait_s / n,
+            "ack_ms_mean": 1e3 * self.ack_s / n,
+        }
 
 
 class TickClock:
@@ -141,9 +169,7 @@ class TickParticipant:
         self._rebased_at = -1
         self._acked_sent: dict[str, int] = {}
         self._consumes: dict[str, bool] = {}
-        self.phases_done = 0
-        self.wait_s = 0.0
-        """Wall time spent waiting for phases and deliveries (the clock's overhead here)."""
+        self.stats = ParticipantStats()
         session.hold_delivery(True)
         session.subscribe_clock(self._phase_key, self._on_phase)
         session.watch_clock_tokens(authority_key(prefix), self._on_authority)
@@ -201,27 +227,27 @@ class TickParticipant:
         of wall time passed. Sets :attr:`clock` to the phase's fleet time."""
         t_wait = time.monotonic()
         deadline = None if timeout_s is None else t_wait + timeout_s
-        mine = self.who.phases
+        takes_part = self.who.takes_part
         with self._cond:
             while True:
                 p = self._latest
                 if p is not None and p.index > self._done:
                     if p.stop:
                         self._done = p.index
-                        self.wait_s += time.monotonic() - t_wait
+                        self.stats.phase_wait_s += time.monotonic() - t_wait
                         return None
-                    if p.kind in mine:
+                    if takes_part(p.tick, p.kind):
                         break
                     self._done = p.index  # not ours: nothing to do, nothing to acknowledge
                 if should_stop() or (self._authority_seen and not self._authority):
-                    self.wait_s += time.monotonic() - t_wait
+                    self.stats.phase_wait_s += time.monotonic() - t_wait
                     return None
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0.0:
-                    self.wait_s += time.monotonic() - t_wait
+                    self.stats.phase_wait_s += time.monotonic() - t_wait
                     return None
                 self._cond.wait(0.2 if left is None else min(left, 0.2))
-        self.wait_s += time.monotonic() - t_wait
+        self.stats.phase_wait_s += time.monotonic() - t_wait
         if self.clock is not None:
             self.clock.set(p.t_ns, p.epoch_ns)
         return p
@@ -296,7 +322,7 @@ class TickParticipant:
             got = self._counts(zkeys, ukeys, udp)
             missing = {k: (got.get(k, 0), n) for k, n in need.items() if got.get(k, 0) < n}
             if not missing:
-                self.wait_s += time.monotonic() - t_wait
+                self.stats.delivery_wait_s += time.monotonic() - t_wait
                 return
             left = deadline - time.monotonic()
             if left <= 0.0:
@@ -323,14 +349,19 @@ class TickParticipant:
             out.update({k: ports.get(p, 0) for k, p in ukeys.items()})
         return out
 
-    def deliver(self) -> int:
-        """Hand the held Zenoh samples to their handlers (see the session's
-        ``deliver_held``); how many."""
-        return int(self.session.deliver_held())
+    def deliver(self, phase: Phase | None = None) -> int:
+        """Hand the held Zenoh samples to their handlers (the session's ``deliver_held``);
+        how many. With ``phase``, of every key on its ledger only what the ledger counts."""
+        if phase is None:
+            return int(self.session.deliver_held())
+        off = self._offset
+        upto = {k: n - off.get(k, 0) for k, n in phase.ledger.items() if k.startswith("z:")}
+        return int(self.session.deliver_held(upto))
 
     def ack(self, phase: Phase, sent: Mapping[str, int] | None = None) -> None:
         """This participant's work for ``phase`` is done: publish its acknowledgement with
         the counts its session sent, plus ``sent`` (its datagrams: ``udp:<port>``)."""
+        t_ack = time.monotonic()
         counts = self.session.ledger_sent()
         if sent:
             counts.update(sent)
@@ -342,7 +373,9 @@ class TickParticipant:
             self._done = phase.index
             self._last_ack = (phase.index, payload)
         self.session.publish_clock(self._ack_key, payload)
-        self.phases_done += 1
+        st = self.stats
+        st.phases += 1
+        st.ack_s += time.monotonic() - t_ack
 
 
 def _all_reached(need: Mapping[str, int], got: Mapping[str, int]) -> bool:
@@ -384,7 +417,7 @@ class ParticipantClock:
                 f"{p.who.describe()}: the fleet clock stopped or is gone (no next phase)"
             )
         p.wait_delivered(phase, zenoh=lambda _key: True)
-        p.deliver()
+        p.deliver(phase)
         self._holding = phase
 
     def monotonic(self) -> float:

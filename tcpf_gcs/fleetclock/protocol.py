@@ -6,16 +6,19 @@ On ``--clock sim`` a fleet's time is a sequence of *ticks* of ``step_ns`` (one a
 ``VEHICLES`` (phase 0 of tick ``k``)
     Fleet time is ``t_k = epoch + k·step``. Simulated vehicles take the MAVLink their agents
     sent in the previous AGENTS phase, step their physics to ``t_{k+1}`` and send their
-    telemetry. Agents and ground stations take the Zenoh messages published in the previous
-    AGENTS phase (γ, pace, telemetry, events, command replies); a ground station decides and
-    sends its commands.
+    telemetry. Ground stations (every tenth tick: :data:`STRIDE_OF_ROLE`) take the Zenoh
+    messages the agents published (telemetry, events, command replies), decide and send
+    their commands.
 ``AGENTS`` (phase 1 of tick ``k``)
     Fleet time is ``t_{k+1}``. Agents take the MAVLink their vehicles sent in the VEHICLES
-    phase and the commands sent in it, tick once, send their setpoints and publish γ and
-    telemetry.
+    phase, the commands sent in it and their peers' γ and pace of the previous AGENTS phase,
+    tick once, send their setpoints and publish γ and telemetry.
 
-So nobody sends what another participant is reading at the same time, and a tick of the fleet
-is a round of the lockstep harness (physics, then every agent, then delivery).
+So nobody sends MAVLink or commands that another participant is reading at the same time, and
+a tick of the fleet is a round of the lockstep harness (physics, then every agent, then
+delivery). The agents' Zenoh samples do cross while their peers tick: each is held by its
+receiving session and handed over by the ledger's count for its key (only what the ledger
+says was sent by the previous AGENTS phase), in a fixed order.
 
 **Delivery ledger.** Every acknowledgement carries the sender's cumulative count of what it
 sent, per *ledger key*: ``udp:<port>`` for datagrams sent to a loopback UDP port, ``z:<key>``
@@ -41,6 +44,7 @@ from enum import IntEnum
 
 __all__ = [
     "PHASES_OF_ROLE",
+    "STRIDE_OF_ROLE",
     "Ack",
     "ClockInfo",
     "ParticipantId",
@@ -57,6 +61,7 @@ __all__ = [
     "encode_phase",
     "info_key",
     "parse_token_key",
+    "participant_name",
     "phase_key",
     "token_key",
     "udp_key",
@@ -72,10 +77,15 @@ class PhaseKind(IntEnum):
 
 PHASES_OF_ROLE: dict[str, frozenset[PhaseKind]] = {
     "vehicle": frozenset({PhaseKind.VEHICLES}),
-    "agent": frozenset({PhaseKind.VEHICLES, PhaseKind.AGENTS}),
+    "agent": frozenset({PhaseKind.AGENTS}),
     "gcs": frozenset({PhaseKind.VEHICLES}),
 }
 """The phases each role acknowledges."""
+
+STRIDE_OF_ROLE: dict[str, int] = {"vehicle": 1, "agent": 1, "gcs": 10}
+"""Every how many ticks a role takes part: a ground station decides on telemetry that comes
+at 10 Hz, so it follows the fleet every 10th tick (100 ms of fleet time at 100 Hz agents),
+and a tick costs the fleet one participant less the nine others."""
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -100,8 +110,12 @@ class ParticipantId:
 
     @property
     def phases(self) -> frozenset[PhaseKind]:
-        """The phases this participant acknowledges."""
+        """The kinds of phase this participant acknowledges."""
         return PHASES_OF_ROLE[self.role]
+
+    def takes_part(self, tick: int, kind: PhaseKind) -> bool:
+        """Whether this participant acknowledges the phase ``kind`` of tick ``tick``."""
+        return kind in PHASES_OF_ROLE[self.role] and tick % STRIDE_OF_ROLE[self.role] == 0
 
     def describe(self) -> str:
         """``agent 'agent-3'``: for messages."""
@@ -111,6 +125,14 @@ class ParticipantId:
     def path(self) -> str:
         """``role/name``."""
         return f"{self.role}/{self.name}"
+
+
+def participant_name(role: str, vehicle_ids: list[int]) -> str:
+    """The name of a simulator (``role = "vehicle"``) or agent process on the clock:
+    ``vehicle-3``, or ``vehicles-1-5`` for the co-hosted vehicles 1 to 5."""
+    if len(vehicle_ids) == 1:
+        return f"{role}-{vehicle_ids[0]}"
+    return f"{role}s-{vehicle_ids[0]}-{vehicle_ids[-1]}"
 
 
 def clock_prefix(fleet_prefix: str) -> str:
