@@ -15,9 +15,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m tcpf_gcs.demo --out out
 
+# Two stages: everything on the simulated clock (and no clock at all) on two workers, then the
+# few flights on the wall clock alone, so that no other test competes with their real time.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -n 2 --dist loadgroup --hypothesis-profile=ci
+	$(PY) -m pytest -n 2 --dist loadgroup --hypothesis-profile=ci -m "not wallclock"
+	$(PY) -m pytest --hypothesis-profile=ci -m wallclock
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -39,13 +39,14 @@ import json
 import math
 import re
 import shutil
-import time
 from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 from scipy.linalg import expm
 
+from tcpf_gcs.cli.gcs_common import fleet_clock
+from tcpf_gcs.clock import SystemClock, WaitClock
 from tcpf_gcs.fleet.launcher import FleetLauncher
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionOutcome, run_mission
@@ -159,18 +160,22 @@ def write_variant(text: str, directory: Path, name: str) -> Scenario:
 
 
 def wait_for_mission_time(
-    view: FleetView, vehicle_ids: Iterable[int], target_s: float, timeout_s: float
+    view: FleetView,
+    vehicle_ids: Iterable[int],
+    target_s: float,
+    timeout_s: float,
+    clock: WaitClock | None = None,
 ) -> None:
-    """Wait until every vehicle's telemetry shows mission time ≥ ``target_s`` (bounded)."""
+    """Wait (on ``clock``, the fleet's; default the wall clock) until every vehicle's telemetry
+    shows mission time ≥ ``target_s`` (bounded by ``timeout_s`` of that clock)."""
     ids = list(vehicle_ids)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        snap = view.snapshot()
-        if all(v in snap and snap[v].mission_time_s >= target_s for v in ids):
-            return  # (a NaN mission time compares False: not there yet)
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"mission time {target_s:.1f} s not reached in {timeout_s:g} s")
-        time.sleep(0.05)
+
+    def there() -> bool:
+        snap = view.snapshot()  # (a NaN mission time compares False: not there yet)
+        return all(v in snap and snap[v].mission_time_s >= target_s for v in ids)
+
+    if not (clock or SystemClock()).wait_until(there, timeout_s):
+        raise TimeoutError(f"mission time {target_s:.1f} s not reached in {timeout_s:g} s")
 
 
 def fly_sitl(
@@ -184,22 +189,29 @@ def fly_sitl(
 
     After the last arrival the fleet keeps coordinating (phase ARRIVED, holding at the end
     points) until every vehicle's mission time is ``after_arrival_s`` past the last arrival
-    (bounded by ``timeout_s`` of wall time): that is the report's unforced window. The mission
-    start is recorded in ``run.json``. The caller takes the fleet down (``launcher.down()`` in a
-    ``finally``), so that a failure here leaves nothing running.
+    (bounded by ``timeout_s`` of the fleet's time): that is the report's unforced window. On a
+    ``--clock sim`` fleet this takes part in the fleet clock as ``mission run`` does. The
+    mission start is recorded in ``run.json``. The caller takes the fleet down
+    (``launcher.down()`` in a ``finally``), so that a failure here leaves nothing running.
     """
     launcher.up()
-    view = FleetView(
-        launcher.session, launcher.clock.monotonic, launcher.run_dir / "gcs" / "events.csv"
-    )
+    clock = fleet_clock(launcher.session, participate=True)
+    view = FleetView(launcher.session, clock.monotonic, launcher.run_dir / "gcs" / "events.csv")
     try:
         out = run_mission(
-            launcher.session, launcher.scenario, view, start_lead_s=start_lead_s, land=False
+            launcher.session,
+            launcher.scenario,
+            view,
+            start_lead_s=start_lead_s,
+            land=False,
+            clock=clock,
         )
         target = max(out.arrival_s.values()) + after_arrival_s
-        wait_for_mission_time(view, out.arrival_s, target, timeout_s)
+        wait_for_mission_time(view, out.arrival_s, target, timeout_s, clock)
     finally:
         view.close()
+        if hasattr(clock, "close"):
+            clock.close()
     launcher.record(
         t0_utc_ns=out.t0_utc_ns,
         mission_steps_s=out.steps_s,
@@ -213,12 +225,17 @@ def keep_coordinating(
 ) -> None:
     """After a mission flown without landing (e.g. ``tcpf-gcs mission run --no-land``), let the
     fleet coordinate until ``after_arrival_s`` past the last arrival (the unforced window)."""
-    view = FleetView(launcher.session, launcher.clock.monotonic)
+    clock = fleet_clock(launcher.session, participate=True)
+    view = FleetView(launcher.session, clock.monotonic)
     try:
         target = last_arrival_s + after_arrival_s
-        wait_for_mission_time(view, launcher.scenario.vehicle_ids, target, after_arrival_s + 12.0)
+        wait_for_mission_time(
+            view, launcher.scenario.vehicle_ids, target, after_arrival_s + 12.0, clock
+        )
     finally:
         view.close()
+        if hasattr(clock, "close"):
+            clock.close()
 
 
 # ------------------------------------------------------------------------------------ measurements

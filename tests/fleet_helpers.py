@@ -49,3 +49,47 @@ def assert_all_down(launcher: FleetLauncher) -> None:
         assert p.popen.returncode is not None
     instances = [v - 1 for v in launcher.scenario.vehicle_ids]
     check_free(launcher.plan.udp_ports(instances), [(launcher.plan.zenoh(0), "zenoh")])
+
+
+class FleetHands:
+    """A test's hands on a running fleet, in the fleet's own time: on ``--clock sim`` the test
+    takes part in the fleet clock (``ParticipantClock``: its waits are ticks of the fleet, so
+    what it does happens at fleet times that do not depend on the machine's load), on the wall
+    clock it polls in real time. Close it (``close()``) before the fleet comes down."""
+
+    def __init__(self, launcher: FleetLauncher) -> None:
+        from tcpf_gcs.cli.gcs_common import fleet_clock
+
+        self.session = launcher.session
+        self.clock = fleet_clock(launcher.session, participate=True)
+
+    def until(self, cond: Callable[[], Any], timeout_s: float, what: str) -> None:
+        """Let fleet time pass until ``cond()`` (fail the test after ``timeout_s`` of it)."""
+        assert self.clock.wait_until(cond, timeout_s), f"{what} did not happen within {timeout_s} s"
+
+    def command(self, ids: list[int], cmd: Any, timeout_s: float, *, ok: bool = True) -> Any:
+        """Send ``cmd`` to ``ids`` and wait for the replies in fleet time (each must succeed,
+        unless ``ok`` is False); the replies."""
+        from tcpf_gcs.gcs.mission import fleet_command
+
+        replies = fleet_command(self.session, self.clock, list(ids), cmd, timeout_s)
+        if ok:
+            assert_replies_ok(replies)
+        return replies
+
+    def wait_joining(self, who: str, timeout_s: float = 60.0) -> None:
+        """On ``--clock sim``: wait, in wall time and without letting fleet time pass, until
+        the clock has seen participant ``who`` (``role/name``: a process just (re)started);
+        it is counted from the next phase, so its start-up costs the fleet no time."""
+        from tcpf_gcs.fleetclock.participant import query_clock
+
+        def seen() -> bool:
+            info = query_clock(self.session, 1.0)
+            return info is not None and (who in info.joining or who in info.participants)
+
+        wait_until(seen, timeout_s, f"the clock seeing {who}")
+
+    def close(self) -> None:
+        closing = getattr(self.clock, "close", None)
+        if closing is not None:
+            closing()

@@ -28,6 +28,7 @@ from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     add_fleet_options,
     console_for,
+    fleet_clock,
     fleet_table,
     handle_errors,
     open_session,
@@ -37,6 +38,7 @@ from tcpf_gcs.cli.gcs_common import (
     resolve_target,
     select_vehicles,
 )
+from tcpf_gcs.clock import SystemClock, WaitClock
 from tcpf_gcs.gcs.fleet_status import build_rows, coordination_error_s
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.wire import AgentPhase, Command, LandedState, Reply, ReplyStatus, Telemetry
@@ -204,22 +206,30 @@ def mission_time_now(view: FleetView, ids: list[int]) -> float:
 
 
 def wait_done(
-    view: FleetView, ids: list[int], done: Done, timeout_s: float, poll_s: float = 0.05
+    view: FleetView,
+    ids: list[int],
+    done: Done,
+    timeout_s: float,
+    poll_s: float = 0.05,
+    clock: WaitClock | None = None,
 ) -> dict[int, str]:
-    """Wait until ``done(telemetry)`` for every vehicle of ``ids``; ``{vehicle: outcome}``."""
-    deadline = time.monotonic() + timeout_s
+    """Wait (on ``clock``, the fleet's; default the wall clock) until ``done(telemetry)`` for
+    every vehicle of ``ids``; ``{vehicle: outcome}``."""
     pending = set(ids)
     out: dict[int, str] = {}
-    while pending:
+    snap: dict[int, Any] = {}
+
+    def finished() -> bool:
+        nonlocal snap
         snap = view.snapshot()
         for v in sorted(pending):
             s = snap.get(v)
             if s is not None and done(s.telemetry):
                 out[v] = "done"
                 pending.discard(v)
-        if not pending or time.monotonic() > deadline:
-            break
-        time.sleep(poll_s)
+        return not pending
+
+    (clock or SystemClock()).wait_until(finished, timeout_s, poll_s)
     for v in pending:
         s = snap.get(v)
         if s is None:
@@ -234,13 +244,17 @@ def wait_done(
 
 
 def _build(
-    spec: CommandSpec, args: argparse.Namespace, view: FleetView | None, ids: list[int]
+    spec: CommandSpec,
+    args: argparse.Namespace,
+    view: FleetView | None,
+    ids: list[int],
+    clock: WaitClock,
 ) -> tuple[Command, Done | None, dict[str, Any]]:
     name = spec.name
     if name == "takeoff":
         return Command.takeoff(args.alt_m), _takeoff_done(args.alt_m), {}
     if name == "start":
-        t0 = time.time_ns() + round(args.at_s * 1e9)
+        t0 = clock.wall_ns() + round(args.at_s * 1e9)  # the fleet's time
         return Command.start(t0), None, {"t0_utc_ns": t0}
     if name == "pace":
         at = args.at_s
@@ -277,12 +291,13 @@ def _run_command(args: argparse.Namespace) -> int:
         return handle_errors(exc)
     console = console_for()
     try:
-        view = FleetView(session, time.monotonic) if needs_view else None
+        clock = fleet_clock(session)
+        view = FleetView(session, clock.monotonic) if needs_view else None
         try:
             ids = select_vehicles(session, args, target)
         except Exception as exc:
             return handle_errors(exc)
-        cmd, done, extra = _build(spec, args, view, ids)
+        cmd, done, extra = _build(spec, args, view, ids, clock)
         replies = session.command(ids, cmd, timeout_s=args.timeout_s)
         if spec.name == "abort":  # safety: once more to whoever did not answer
             again = [v for v, r in replies.items() if r.status is ReplyStatus.TIMEOUT]
@@ -292,7 +307,7 @@ def _run_command(args: argparse.Namespace) -> int:
         if wait and done is not None:
             assert view is not None
             ok_ids = [v for v, r in replies.items() if r.ok]
-            outcome = wait_done(view, ok_ids, done, args.wait_timeout_s)
+            outcome = wait_done(view, ok_ids, done, args.wait_timeout_s, clock=clock)
         return _report(console, args, target.fleet, cmd, replies, outcome, extra)
     finally:
         session.close()
@@ -338,7 +353,7 @@ def _run_status(args: argparse.Namespace) -> int:
     except Exception as exc:
         return handle_errors(exc)
     try:
-        view = FleetView(session, time.monotonic)
+        view = FleetView(session, fleet_clock(session).monotonic)
         try:
             ids = select_vehicles(session, args, target)
         except Exception as exc:

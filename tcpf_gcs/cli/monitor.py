@@ -31,6 +31,7 @@ from tcpf_gcs.cli import EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     add_fleet_options,
     console_for,
+    fleet_clock,
     fleet_table,
     fmt,
     handle_errors,
@@ -164,7 +165,7 @@ def _run(args: argparse.Namespace) -> int:
     except Exception as exc:
         return handle_errors(exc)
     console = console_for()
-    view = FleetView(session, time.monotonic)
+    view = FleetView(session, fleet_clock(session).monotonic)  # ages in the fleet's time
     watch = FleetWatch(WatchSettings(coord_error_s=args.warn_coord_ms / 1000.0))
     named = sorted(set(args.vehicle)) if args.vehicle else None
     period = 1.0 / args.rate_hz

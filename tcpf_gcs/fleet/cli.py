@@ -83,6 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="--clock sim: fleet seconds per wall second at most, or 'max' (default: max)",
     )
+    up.add_argument(
+        "--processes",
+        type=_processes,
+        default=None,
+        metavar="K",
+        help="simulators and agents each in K processes (default: one per vehicle on the "
+        "wall clock, one for all on --clock sim, the fastest on a small machine)",
+    )
     add_rt_priority_argument(up, "the agents and the router (the simulators at N - 10, at least 1)")
     down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
@@ -141,6 +149,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _processes(text: str) -> int:
+    """argparse type of ``--processes``: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of processes, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 process, got {value}")
+    return value
+
+
 def _speed(text: str) -> float | None:
     """argparse type of ``--speed``: a factor > 0, or ``max`` (None)."""
     if text.strip().lower() == "max":
@@ -173,6 +192,9 @@ def _up(args: argparse.Namespace) -> int:
             rt_priority=args.rt_priority,
             clock=args.clock,
             speed=args.speed,
+            processes=args.processes
+            if args.processes is not None or args.clock == "wall" or args.cohost_sims
+            else 1,
         )
         fleet = load_scenario(args.scenario).mission.fleet
         stamp = time.strftime("%Y%m%d-%H%M%S")

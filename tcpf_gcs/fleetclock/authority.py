@@ -23,10 +23,11 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from tcpf_gcs.fleetclock.protocol import (
+    PHASES_OF_ROLE,
     ClockInfo,
     ParticipantId,
     Phase,
@@ -39,6 +40,7 @@ from tcpf_gcs.fleetclock.protocol import (
     info_key,
     parse_token_key,
     phase_key,
+    roles_in,
 )
 
 __all__ = ["AuthorityStats", "ClockAuthority", "ClockStopped"]
@@ -128,7 +130,7 @@ class ClockAuthority:
         self._wall = wall
         prefix = session.prefix
         self._prefix = prefix
-        self._phase_key = phase_key(prefix)
+        self._phase_keys = {r: phase_key(prefix, r) for r in PHASES_OF_ROLE}
         self._cond = threading.Condition()
         self._alive: set[ParticipantId] = set()  # tokens seen now
         self._members: set[ParticipantId] = set()  # counted in the current phase
@@ -139,13 +141,14 @@ class ClockAuthority:
         self._rebase: set[str] = set()
         self._departed: list[ParticipantId] = []
         self._next: tuple[int, PhaseKind] | None = None  # the phase to issue after the current
-        self._payload = b""  # the current phase, encoded (asked again with it)
+        self._payload: tuple[bytes, tuple[str, ...]] = (b"", ())  # current phase, its keys
         self._issued_at = self._asked_at = 0.0
         self._held_until: float | None = None  # paced: the next tick is issued at this time
         self._held_since = 0.0
         self._wall0 = 0.0
         self._max_ticks: int | None = None
         self._finished = False
+        self._idle = False  # no participant left: the clock waits for one to join
         self.stats = AuthorityStats()
         self._withdraw = session.declare_clock_token(authority_key(prefix))
         session.watch_clock_tokens(f"{clock_prefix(prefix)}/p/*/*", self._on_token)
@@ -158,20 +161,36 @@ class ClockAuthority:
         who = parse_token_key(self._prefix, key)
         if who is None:
             return
-        payload = None
+        items: list[tuple[bytes, tuple[str, ...]]] = []
         with self._cond:
             if alive:
                 self._alive.add(who)
+                if self._idle:
+                    self._idle = False
+                    items += self._advance_locked()
             else:
                 self._alive.discard(who)
                 if who in self._members:
                     self._members.discard(who)
-                    self._pending.discard(who)
                     self._departed.append(who)
-                    self._rebase |= set(self._sent.get(who, {}))
-                    payload = self._advance_locked()
+                    # Its counts stay in the ledger's sums; a new process of the same name
+                    # counts from zero again.
+                    keys = set(self._sent.pop(who, {}))
+                    self._rebase |= keys
+                    cur = self._current
+                    if cur is not None and keys:
+                        # Participants may be waiting, in the phase under way, for what it
+                        # announced and never sent: tell them now (the same phase, re-based).
+                        amended = replace(cur, rebase=tuple(sorted(keys | set(cur.rebase))))
+                        self._current = amended
+                        self._payload = (encode_phase(amended), tuple(self._phase_keys.values()))
+                        items.append(self._payload)
+                    if who in self._pending:
+                        self._pending.discard(who)
+                        if not self._pending and cur is not None:
+                            items += self._advance_locked()
             self._cond.notify_all()
-        self._publish(payload)
+        self._publish(items)
 
     def _on_ack(self, key: str, payload: bytes) -> None:
         who = parse_token_key(self._prefix, key)
@@ -181,8 +200,10 @@ class ClockAuthority:
             ack = decode_ack(payload)
         except ValueError:
             return
-        nxt = None
+        nxt: list[tuple[bytes, tuple[str, ...]]] = []
         with self._cond:
+            if who not in self._members:
+                return  # not counted (yet, or any more): what it reports is not waited for
             mine = self._sent.setdefault(who, {})
             ledger = self._ledger
             for k, n in ack.sent.items():
@@ -217,6 +238,7 @@ class ClockAuthority:
                     epoch_ns=self.epoch_ns,
                     tick=cur.tick if cur is not None else 0,
                     participants=tuple(sorted(p.path for p in self._members)),
+                    joining=tuple(sorted(p.path for p in self._alive - self._members)),
                 )
             )
 
@@ -274,7 +296,7 @@ class ClockAuthority:
         while True:
             if should_stop():
                 return self._stop("the fleet clock was stopped")
-            payload = None
+            payload: list[tuple[bytes, tuple[str, ...]]] = []
             with self._cond:
                 cur = self._current
                 now = self._wall()
@@ -302,7 +324,7 @@ class ClockAuthority:
                     if now - self._asked_at >= _ASK_AGAIN_S:
                         self._asked_at = now
                         st.asked_again += 1
-                        payload = self._payload
+                        payload = [self._payload]
                     else:
                         self._cond.wait(0.2)
                         continue
@@ -312,13 +334,18 @@ class ClockAuthority:
             self._publish(payload)
         return self._stop(f"the fleet clock ran its {max_ticks} ticks")
 
-    def _advance_locked(self, *, pace: bool = True) -> bytes | None:
+    def _advance_locked(self, *, pace: bool = True) -> list[tuple[bytes, tuple[str, ...]]]:
         """Issue the next phase (called with the lock held, once the current one is complete);
-        its payload to publish (None: nothing to publish now — paced, or finished)."""
+        what to publish: phases nobody takes part in are passed over, unless they carry news
+        (a joiner, re-based keys), then published and passed over; empty when paced or done."""
         st = self.stats
+        out: list[tuple[bytes, tuple[str, ...]]] = []
         while True:
             if self._next is None:
-                return None
+                return out
+            if not self._alive:  # nobody left to take part: wait for a joiner
+                self._idle = True
+                return out
             k, kind = self._next
             if kind is PhaseKind.VEHICLES:
                 st.ticks = k
@@ -326,14 +353,14 @@ class ClockAuthority:
                 if self._max_ticks is not None and k >= self._max_ticks:
                     self._finished = True
                     self._cond.notify_all()
-                    return None
+                    return out
                 if pace and self.speed is not None:
                     target = self._wall0 + k * self.step_ns * 1e-9 / self.speed
                     now = self._wall()
                     if target > now:
                         self._held_until, self._held_since = target, now
                         self._cond.notify_all()
-                        return None
+                        return out
             pace = True
             t_ns = self.epoch_ns + (k + int(kind)) * self.step_ns
             joined = sorted(self._alive - self._members)
@@ -366,15 +393,26 @@ class ClockAuthority:
                     PhaseKind.VEHICLES,
                 )
             )
-            self._payload = encode_phase(phase)
+            # To the roles taking part; a joiner learns it counts, and everyone learns of a
+            # departure's re-based keys, from this very phase.
+            roles = set(roles_in(k, kind)) | {p.role for p in joined}
+            if rebase:
+                roles |= set(self._phase_keys)
+            self._payload = (
+                encode_phase(phase),
+                tuple(self._phase_keys[r] for r in sorted(roles)),
+            )
             self._issued_at = self._asked_at = self._wall()
             st.phases += 1
-            if self._pending or joined or rebase:  # a phase nobody takes part in is skipped
-                return self._payload
+            if joined or rebase or self._pending:
+                out.append(self._payload)
+            if self._pending:
+                return out
 
-    def _publish(self, payload: bytes | None) -> None:
-        if payload is not None:
-            self.session.publish_clock(self._phase_key, payload)
+    def _publish(self, items: list[tuple[bytes, tuple[str, ...]]]) -> None:
+        for payload, keys in items:
+            for key in keys:
+                self.session.publish_clock(key, payload)
 
     def _stop(self, reason: str) -> str:
         """Tell every participant to stop (a final phase with the reason)."""
@@ -393,7 +431,7 @@ class ClockAuthority:
         )
         # A closing session cannot publish: the participants then see the authority's token go.
         with contextlib.suppress(Exception):
-            self.session.publish_clock(self._phase_key, encode_phase(phase))
+            self._publish([(encode_phase(phase), tuple(self._phase_keys.values()))])
         self._log(reason)
         return reason
 

@@ -154,7 +154,7 @@ class TickParticipant:
         self.clock = clock
         self.stall_timeout_s = stall_timeout_s
         prefix = session.prefix
-        self._phase_key = phase_key(prefix)
+        self._phase_key = phase_key(prefix, who.role)
         self._ack_key = ack_key(prefix, who)
         self._token_key = token_key(prefix, who)
         self._cond = threading.Condition()
@@ -164,6 +164,8 @@ class TickParticipant:
         self._authority = False
         self._authority_seen = False
         self._member = False  # counted by the authority (a phase named this participant)
+        self._late_rebase: set[str] = set()  # keys re-based while the current phase is under way
+        self._key_cache: dict[tuple[int, int], tuple[set[str], list[str], dict[str, int]]] = {}
         self._withdraw: Callable[[], None] | None = None
         self._offset: dict[str, int] = {}  # ledger key -> count forgiven (join, departures)
         self._rebased_at = -1
@@ -209,6 +211,10 @@ class TickParticipant:
                 last = self._last_ack  # the authority asks again: the ack was not seen
                 if last is not None and last[0] == phase.index:
                     again = last[1]
+            elif self._latest is not None and phase.index == self._latest.index:
+                if phase.rebase:  # amended: a participant left during this phase
+                    self._late_rebase |= set(phase.rebase)
+                    self._cond.notify_all()
             elif phase.stop or (
                 self._member and (self._latest is None or phase.index > self._latest.index)
             ):
@@ -239,6 +245,7 @@ class TickParticipant:
                     if takes_part(p.tick, p.kind):
                         break
                     self._done = p.index  # not ours: nothing to do, nothing to acknowledge
+                    self._late_rebase |= set(p.rebase)  # but a departure's keys count
                 if should_stop() or (self._authority_seen and not self._authority):
                     self.stats.phase_wait_s += time.monotonic() - t_wait
                     return None
@@ -298,15 +305,9 @@ class TickParticipant:
         """
         t_wait = time.monotonic()
         ledger = phase.ledger
-        zkeys = (
-            [k for k in ledger if k.startswith("z:") and self._consumed(k) and zenoh(k)]
-            if zenoh is not None
-            else []
-        )
-        ukeys = {k: int(k[4:]) for k in ledger if k.startswith("udp:")} if udp is not None else {}
         if udp is not None:
-            ports = udp.received()
-            ukeys = {k: port for k, port in ukeys.items() if port in ports}
+            udp.pump(0.0)  # read what is there already (its senders are idle in this phase)
+        zkeys, ukeys = self._keys_of(ledger, zenoh, udp)
         first = self._rebased_at < 0
         if first or phase.rebase:
             got = self._counts(zkeys, ukeys, udp)
@@ -320,6 +321,14 @@ class TickParticipant:
         deadline = t_wait + self.stall_timeout_s
         while True:
             got = self._counts(zkeys, ukeys, udp)
+            if self._late_rebase:
+                with self._cond:
+                    late, self._late_rebase = self._late_rebase, set()
+                for k in late & set(need):
+                    off[k] = max(off.get(k, 0), ledger[k] - got.get(k, 0))
+                    need[k] = ledger[k] - off[k]
+                    if k in zneed:
+                        zneed[k] = need[k]
             missing = {k: (got.get(k, 0), n) for k, n in need.items() if got.get(k, 0) < n}
             if not missing:
                 self.stats.delivery_wait_s += time.monotonic() - t_wait
@@ -336,6 +345,31 @@ class TickParticipant:
                 udp.pump(min(left, 0.05))
             else:
                 self.session.wait_received(partial(_all_reached, zneed), min(left, 0.2))
+
+    def _keys_of(
+        self,
+        ledger: Mapping[str, int],
+        zenoh: Callable[[str], bool] | None,
+        udp: UdpSource | None,
+    ) -> tuple[list[str], dict[str, int]]:
+        """The ledger keys this participant waits for (Zenoh keys; UDP key → port), cached
+        while the ledger's keys and the filters stay the same (they do, tick after tick)."""
+        sig = (id(zenoh), id(udp))
+        hit = self._key_cache.get(sig)
+        if hit is not None and hit[0] == ledger.keys():
+            return hit[1], hit[2]
+        zkeys = (
+            [k for k in ledger if k.startswith("z:") and self._consumed(k) and zenoh(k)]
+            if zenoh is not None
+            else []
+        )
+        ukeys: dict[str, int] = {}
+        if udp is not None:
+            ports = udp.received()
+            ukeys = {k: int(k[4:]) for k in ledger if k.startswith("udp:")}
+            ukeys = {k: port for k, port in ukeys.items() if port in ports}
+        self._key_cache[sig] = (set(ledger), zkeys, ukeys)
+        return zkeys, ukeys
 
     def _counts(
         self, zkeys: Iterable[str], ukeys: Mapping[str, int], udp: UdpSource | None
@@ -470,7 +504,7 @@ class FleetTime:
         self._t_ns = info.epoch_ns + info.tick * info.step_ns
         self._epoch_ns = info.epoch_ns
         self._cond = threading.Condition()
-        session.subscribe_clock(phase_key(session.prefix), self._on_phase)
+        session.subscribe_clock(phase_key(session.prefix, "vehicle"), self._on_phase)
 
     def _on_phase(self, _key: str, payload: bytes) -> None:
         try:

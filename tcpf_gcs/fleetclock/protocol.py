@@ -63,6 +63,7 @@ __all__ = [
     "parse_token_key",
     "participant_name",
     "phase_key",
+    "roles_in",
     "token_key",
     "udp_key",
 ]
@@ -140,9 +141,17 @@ def clock_prefix(fleet_prefix: str) -> str:
     return f"{fleet_prefix}/@clock"
 
 
-def phase_key(fleet_prefix: str) -> str:
-    """Where the authority publishes phases."""
-    return f"{clock_prefix(fleet_prefix)}/phase"
+def phase_key(fleet_prefix: str, role: str) -> str:
+    """Where the authority publishes the phases ``role`` takes part in (and every stop): a
+    participant is woken only by its own phases."""
+    return f"{clock_prefix(fleet_prefix)}/phase/{role}"
+
+
+def roles_in(tick: int, kind: PhaseKind) -> tuple[str, ...]:
+    """The roles that take part in phase ``kind`` of tick ``tick``."""
+    return tuple(
+        r for r, kinds in PHASES_OF_ROLE.items() if kind in kinds and tick % STRIDE_OF_ROLE[r] == 0
+    )
 
 
 def ack_key(fleet_prefix: str, who: ParticipantId) -> str:
@@ -240,6 +249,9 @@ class ClockInfo:
     """The latest tick issued."""
     participants: tuple[str, ...] = ()
     """``role/name`` of every participant counted now."""
+    joining: tuple[str, ...] = ()
+    """``role/name`` of the participants seen (their tokens) but not counted yet: they are
+    counted from the next phase."""
 
 
 def _dumps(doc: dict[str, object]) -> bytes:
@@ -343,6 +355,7 @@ def encode_info(i: ClockInfo) -> bytes:
             "epoch": i.epoch_ns,
             "k": i.tick,
             "who": list(i.participants),
+            "joining": list(i.joining),
         }
     )
 
@@ -354,8 +367,9 @@ def decode_info(payload: bytes) -> ClockInfo:
     if speed is not None and not isinstance(speed, int | float):
         raise ValueError("malformed clock info: 'speed' must be a number or null")
     who = doc.get("who", [])
-    if not isinstance(who, list):
-        raise ValueError("malformed clock info: 'who' must be a list")
+    joining = doc.get("joining", [])
+    if not isinstance(who, list) or not isinstance(joining, list):
+        raise ValueError("malformed clock info: 'who' and 'joining' must be lists")
     return ClockInfo(
         mode=str(doc.get("mode", "")),
         speed=float(speed) if speed is not None else None,
@@ -363,4 +377,5 @@ def decode_info(payload: bytes) -> ClockInfo:
         epoch_ns=_int(doc, "epoch", "info"),
         tick=_int(doc, "k", "info"),
         participants=tuple(str(w) for w in who),
+        joining=tuple(str(w) for w in joining),
     )

@@ -29,7 +29,7 @@ class VehicleSnapshot:
     vehicle_id: int
     telemetry: Telemetry
     received_s: float
-    """Receive time (session clock), s."""
+    """Receive time (the view's clock), s."""
     mission_time_s: float
     """The agent's mission time when it sent it (NaN before the mission)."""
 
@@ -53,7 +53,7 @@ class FleetView:
     session
         A FleetSession (``on``, ``alive``).
     clock
-        The session's monotonic clock (for ages).
+        The view's clock (the fleet's): it stamps what arrives and measures ages.
     events_csv
         If given, every event is appended there (``received_s,sender,mission_time_s,level,text``).
     """
@@ -80,7 +80,7 @@ class FleetView:
 
     def _on_telemetry(self, rx: Any) -> None:
         h = rx.header
-        snap = VehicleSnapshot(h.sender_id, rx.body, rx.received_s, h.mission_time_s)
+        snap = VehicleSnapshot(h.sender_id, rx.body, self._clock(), h.mission_time_s)
         with self._lock:
             self._latest[h.sender_id] = snap
 
@@ -88,7 +88,7 @@ class FleetView:
         h = rx.header
         self._append(
             EventRecord(
-                rx.received_s, h.sender_id, h.mission_time_s, int(rx.body.level), rx.body.text
+                self._clock(), h.sender_id, h.mission_time_s, int(rx.body.level), rx.body.text
             )
         )
 
@@ -116,7 +116,7 @@ class FleetView:
             return self._latest.get(vehicle_id)
 
     def now_s(self) -> float:
-        """The view's clock now (the session clock that stamps ``received_s``)."""
+        """The view's clock now (the clock that stamps ``received_s``)."""
         return self._clock()
 
     def age_s(self, vehicle_id: int) -> float:

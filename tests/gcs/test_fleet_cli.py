@@ -28,7 +28,7 @@ from tcpf_gcs.cli import main
 from tcpf_gcs.fleet.launcher import FleetLauncher
 from tcpf_gcs.ports import find_free_plan
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 
 IDS = [1, 2, 3, 4, 5]
 

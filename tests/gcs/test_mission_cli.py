@@ -13,6 +13,8 @@ from tcpf_gcs.cli import main
 from tcpf_gcs.fleet.launcher import FleetLauncher
 from tcpf_gcs.ports import find_free_plan
 
+pytestmark = pytest.mark.wallclock
+
 
 @pytest.fixture
 def violating_scenario(tmp_path: Path) -> Path:

@@ -59,7 +59,7 @@ from tcpf_gcs.scenario import load_scenario
 from tcpf_gcs.wire import LinkState
 from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 
 SCENARIO = Path("scenarios/paper_5quad.toml")
 PARTITIONED = 2

@@ -37,6 +37,7 @@ import pytest
 from fleet_helpers import assert_all_down, launch
 
 from sim_vehicles.parameters import default_param_specs
+from tcpf_gcs.cli.gcs_common import fleet_clock
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionError, run_mission
 from tcpf_gcs.lockstep import LockstepResult, run_lockstep
@@ -161,11 +162,14 @@ class SitlFlight:
         return max(ts) - min(ts)  # type: ignore[type-var]
 
 
-def fly_cohosted(scenario_path: Path, run_dir: Path, *, start_lead_s: float = 2.0) -> SitlFlight:
+def fly_cohosted(
+    scenario_path: Path, run_dir: Path, *, start_lead_s: float = 2.0, clock: str = "wall"
+) -> SitlFlight:
     """Fly a scenario file in co-hosted SITL (``FleetOptions(cohost=True)``): bring-up, takeoff,
     start points, the mission until every vehicle arrived; measure; take the fleet down and
-    check that nothing is left (``assert_all_down``)."""
-    launcher = launch(scenario_path, run_dir, cohost=True, healthy_timeout_s=60.0)
+    check that nothing is left (``assert_all_down``). ``clock="sim"``: on the fleet clock, the
+    mission sequence taking part in it."""
+    launcher = launch(scenario_path, run_dir, cohost=True, healthy_timeout_s=60.0, clock=clock)
     flight = SitlFlight(launcher.scenario, run_dir)
     procs = {"simulators": "simulators", "agents": "agents"}
     t_start = time.monotonic()
@@ -182,7 +186,8 @@ def fly_cohosted(scenario_path: Path, run_dir: Path, *, start_lead_s: float = 2.
     try:
         launcher.up()
         flight.bring_up_s = launcher.bring_up_s
-        view = FleetView(launcher.session, launcher.clock.monotonic, run_dir / "gcs" / "events.csv")
+        wclock = fleet_clock(launcher.session, participate=True)
+        view = FleetView(launcher.session, wclock.monotonic, run_dir / "gcs" / "events.csv")
         try:
             run_mission(
                 launcher.session,
@@ -192,11 +197,14 @@ def fly_cohosted(scenario_path: Path, run_dir: Path, *, start_lead_s: float = 2.
                 start_lead_s=start_lead_s,
                 land=False,
                 hold_after_s=0.0,
+                clock=wclock,
             )
         except MissionError as exc:  # recorded: the caller asserts (or reports) it
             flight.error = str(exc)
         finally:
             view.close()
+            if hasattr(wclock, "close"):
+                wclock.close()
         marks["end"] = sample()
         flight.load_average = os.getloadavg()
     finally:
@@ -263,7 +271,8 @@ def test_lockstep_fleet_arrives_together(n: int) -> None:
 
 
 def test_cohosted_sitl_10_vehicles(tmp_path: Path) -> None:
-    f = fly_cohosted(SCALE[10], tmp_path / "run")
+    """On the fleet clock (the real-time load of co-hosting is ``bench/bench_scale.py``'s)."""
+    f = fly_cohosted(SCALE[10], tmp_path / "run", clock="sim")
     assert f.error is None, f.error
     assert all(t is not None for t in f.arrivals.values()) and len(f.arrivals) == 10, f.arrivals
     assert f.spread_s <= SITL_SPREAD_BOUND_S[10], f.arrivals

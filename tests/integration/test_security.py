@@ -61,7 +61,7 @@ from tcpf_gcs.ports import VehiclePorts, check_free, find_free_plan
 from tcpf_gcs.wire import AgentPhase, Command, Coord, ReplyStatus, Telemetry
 from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 
 SCENARIO = Path("scenarios/paper_5quad.toml")
 LOOPBACK = "127.0.0.1"

@@ -61,7 +61,7 @@ from tcpf_gcs.wire import (
 )
 from tcpf_gcs.zenoh_transport import ZenohSettings
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 
 SCENARIO = Path("scenarios/paper_5quad.toml")
 T_F_S = load_scenario(SCENARIO).mission.t_f_s

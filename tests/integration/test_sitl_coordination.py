@@ -13,12 +13,11 @@ import json
 import math
 import os
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fleet_helpers import assert_all_down, assert_replies_ok, launch, wait_until
+from fleet_helpers import FleetHands, assert_all_down, launch, wait_until
 from px4_reference import PX4_OFFBOARD_MESSAGES
 
 from tcpf_gcs.gcs.fleet_view import FleetView
@@ -35,19 +34,22 @@ DEAD = 5
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory):
     run_dir = tmp_path_factory.mktemp("coordination") / "run"
-    L = launch(Path("scenarios/paper_5quad.toml"), run_dir)
+    L = launch(Path("scenarios/paper_5quad.toml"), run_dir, clock="sim", cohost_sims=True)
+    hands = None
     try:
         L.up()
         s, ids = L.session, list(L.scenario.vehicle_ids)
-        view = FleetView(s, L.clock.monotonic)
+        hands = FleetHands(L)
+        clock, until, command = hands.clock, hands.until, hands.command
+        view = FleetView(s, clock.monotonic)
 
         def all_t(pred) -> bool:
             snap = view.snapshot()
             return all(v in snap and pred(snap[v]) for v in ids)
 
-        assert_replies_ok(s.command(ids, Command.arm(), timeout_s=3.0))
-        assert_replies_ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
-        wait_until(
+        command(ids, Command.arm(), 3.0)
+        command(ids, Command.takeoff(5.0), 3.0)
+        until(
             lambda: all_t(
                 lambda x: (
                     x.telemetry.landed_state == LandedState.IN_AIR
@@ -57,26 +59,28 @@ def flight(tmp_path_factory: pytest.TempPathFactory):
             60,
             "takeoff",
         )
-        assert_replies_ok(s.command(ids, Command.prepare(), timeout_s=6.0))
-        wait_until(lambda: all_t(lambda x: x.telemetry.phase == AgentPhase.READY), 90, "ready")
-        t0 = time.time_ns() + 1_000_000_000
-        assert_replies_ok(s.command(ids, Command.start(t0), timeout_s=2.0))
+        command(ids, Command.prepare(), 6.0)
+        until(lambda: all_t(lambda x: x.telemetry.phase == AgentPhase.READY), 90, "ready")
+        t0 = clock.wall_ns() + 1_000_000_000
+        command(ids, Command.start(t0), 2.0)
 
         def mission_s() -> float:
-            return (time.time_ns() - t0) / 1e9
+            return (clock.wall_ns() - t0) / 1e9
 
-        wait_until(lambda: mission_s() >= 2.0, 10, "mission time 2 s")
-        pace = s.command(ids, Command.pace(PACE_RATE, PACE_AT_S), timeout_s=2.0)
-        assert_replies_ok(pace)
-        wait_until(lambda: mission_s() >= KILL_AT_S, 10, "mission time 7 s")
-        dead_pid = L.supervisor.processes[f"vehicle {DEAD} agent"].pid
-        os.kill(dead_pid, signal.SIGKILL)
-        wait_until(lambda: mission_s() >= END_AT_S, 10, "mission time 11 s")
+        until(lambda: mission_s() >= 2.0, 10, "mission time 2 s")
+        command(ids, Command.pace(PACE_RATE, PACE_AT_S), 2.0)
+        until(lambda: mission_s() >= KILL_AT_S, 10, "mission time 7 s")
+        dead = L.supervisor.processes[f"vehicle {DEAD} agent"]
+        os.kill(dead.pid, signal.SIGKILL)
+        wait_until(lambda: dead.popen.poll() is not None, 5, "agent dead")
+        until(lambda: mission_s() >= END_AT_S, 10, "mission time 11 s")
         alive = [v for v in ids if v != DEAD]
-        assert_replies_ok(s.command(alive, Command.hold(), timeout_s=3.0))
-        missing = s.command([DEAD], Command.hold(), timeout_s=2.0)[DEAD]
+        command(alive, Command.hold(), 3.0)
+        missing = command([DEAD], Command.hold(), 2.0, ok=False)[DEAD]
         view.close()
     finally:
+        if hands is not None:
+            hands.close()
         L.down()
         assert_all_down(L)
     yield L, run_dir, t0, missing

@@ -49,7 +49,7 @@ from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.scenario import load_scenario
 from tcpf_gcs.wire import AgentPhase
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 
 SCENARIO = Path("scenarios/paper_5quad.toml")
 DEAD_VEHICLE = 4

@@ -8,11 +8,10 @@ import json
 import math
 import os
 import signal
-import time
 from pathlib import Path
 
 import pytest
-from fleet_helpers import assert_all_down, assert_replies_ok, launch, wait_until
+from fleet_helpers import FleetHands, assert_all_down, launch, wait_until
 
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.wire import AgentPhase, Command, LandedState
@@ -24,40 +23,46 @@ PACE_RATE = 0.95  # announced while the victim is down (the scenario's: 1.0, the
 
 
 def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
-    L = launch(Path("scenarios/paper_5quad.toml"), tmp_path / "run")
+    """On the fleet clock (the simulators co-hosted, an agent process per vehicle): the test
+    takes part in the clock, so the kill, the pace change and the restart happen at fleet times
+    that do not depend on the machine's load."""
+    L = launch(Path("scenarios/paper_5quad.toml"), tmp_path / "run", clock="sim", cohost_sims=True)
+    hands = None
     try:
         L.up()
         s, ids = L.session, list(L.scenario.vehicle_ids)
-        view = FleetView(L.session, L.clock.monotonic, L.run_dir / "gcs" / "events.csv")
+        hands = FleetHands(L)
+        clock, until, command = hands.clock, hands.until, hands.command
+        view = FleetView(L.session, clock.monotonic, L.run_dir / "gcs" / "events.csv")
 
         def all_t(pred) -> bool:
             snap = view.snapshot()
             return all(v in snap and pred(snap[v].telemetry) for v in ids)
 
-        assert_replies_ok(s.command(ids, Command.arm(), timeout_s=3.0))
-        assert_replies_ok(s.command(ids, Command.takeoff(5.0), timeout_s=3.0))
-        wait_until(
+        command(ids, Command.arm(), 3.0)
+        command(ids, Command.takeoff(5.0), 3.0)
+        until(
             lambda: all_t(
                 lambda t: t.landed_state == LandedState.IN_AIR and t.position_enu_m[2] > 4.0
             ),
             60,
             "takeoff",
         )
-        assert_replies_ok(s.command(ids, Command.prepare(), timeout_s=6.0))
-        wait_until(lambda: all_t(lambda t: t.phase == AgentPhase.READY), 90, "ready")
-        t0 = time.time_ns() + 1_000_000_000
-        assert_replies_ok(s.command(ids, Command.start(t0), timeout_s=2.0))
-        wait_until(lambda: (time.time_ns() - t0) / 1e9 >= KILL_AT_S, 15, "mission time 6 s")
+        command(ids, Command.prepare(), 6.0)
+        until(lambda: all_t(lambda t: t.phase == AgentPhase.READY), 90, "ready")
+        t0 = clock.wall_ns() + 1_000_000_000
+        command(ids, Command.start(t0), 2.0)
+        until(lambda: (clock.wall_ns() - t0) / 1e9 >= KILL_AT_S, 15, "mission time 6 s")
         name = f"vehicle {VICTIM} agent"
-        old = L.supervisor.processes[name].pid
-        os.kill(old, signal.SIGKILL)
+        os.kill(L.supervisor.processes[name].pid, signal.SIGKILL)
         wait_until(lambda: L.supervisor.processes[name].popen.poll() is not None, 5, "agent dead")
         others = [v for v in ids if v != VICTIM]
-        pace_at = (time.time_ns() - t0) / 1e9 + 0.5
-        assert_replies_ok(s.command(others, Command.pace(PACE_RATE, pace_at), timeout_s=2.0))
+        pace_at = (clock.wall_ns() - t0) / 1e9 + 0.5
+        command(others, Command.pace(PACE_RATE, pace_at), 2.0)
         L.supervisor.restart(name)
-        wait_until(lambda: VICTIM in s.alive(), 20, "agent back")
-        wait_until(
+        hands.wait_joining(f"agent/agent-{VICTIM}")  # its start-up costs no fleet time
+        until(lambda: VICTIM in s.alive(), 20, "agent back")
+        until(
             lambda: (
                 view.get(VICTIM) is not None
                 and view.get(VICTIM).telemetry.phase == AgentPhase.RUNNING
@@ -67,10 +72,12 @@ def test_killed_agent_rejoins_without_a_jump(tmp_path: Path) -> None:
         )
         # Every vehicle arrives; the restarted one catches up through the coordination law.
         t_f = L.scenario.mission.t_f_s
-        wait_until(lambda: all_t(lambda t: t.gamma >= t_f), 60, "arrival")
-        time.sleep(0.5)  # the last rows of the logs
+        until(lambda: all_t(lambda t: t.gamma >= t_f), 60, "arrival")
+        clock.sleep(0.5)  # the last rows of the logs
         view.close()
     finally:
+        if hands is not None:
+            hands.close()
         L.down()
         assert_all_down(L)
     events = (L.run_dir / "gcs" / "events.csv").read_text()

@@ -1,45 +1,39 @@
 """The paper result in the SITL harness, compared with the lockstep harness (issue 7, item 1).
 
-One SITL flight of ``scenarios/paper_5quad.toml`` — five ``tcpf-sim-vehicle`` and five
-``tcpf-agent`` processes, MAVLink over UDP, γ over Zenoh, the ground station's mission sequence —
-kept coordinating 3 s after the last arrival (``mission_cases.fly_sitl``), against the lockstep
-flight of the same scenario. Both are read through the report and compared with
-:func:`tcpf_gcs.report.compare` (differences lockstep − SITL).
+One SITL flight of ``scenarios/paper_5quad.toml`` on the fleet clock (``--clock sim``, the
+simulators and the agents each co-hosted in one process) — MAVLink over UDP between those
+processes, γ over Zenoh, the ground station's mission sequence — kept coordinating 3 s after the
+last arrival (``mission_cases.fly_sitl``), against the lockstep flight of the same scenario.
+Both are read through the report and compared with :func:`tcpf_gcs.report.compare`
+(differences lockstep − SITL).
 
-Tolerances (measured over eleven SITL flights on the shared project machine, of which the
-bench's six are in docs/benchmarks.md § Mission):
+On the fleet clock every phase of a tick consumes exactly what the previous one sent, so the
+flight is the same on a quiet and on a loaded machine, and it runs the lockstep harness's rounds
+(physics, then every agent, then delivery) over the real wire. What still differs from lockstep
+(docs/architecture.md § Fleet clock): the vehicles took off and flew to their start points
+before mission time 0 (lockstep resets them there), telemetry is MAVLink's (float32, position
+at 50 Hz predicted to the tick, ms time stamps), and the ground station decides every 100 ms.
 
-* **arrival instants** — the fleet's common shift, mean_i Δ_i, within 0.1 s, and each vehicle's
-  deviation from it, |Δ_i − mean Δ|, within 0.01 s. The common shift differs from flight to
-  flight: from −48 to +53 ms (lockstep − SITL), and −37 to −82 ms in six later flights on a quiet
-  machine (docs/benchmarks.md § Mission, "Scheduling and load"). In SITL every agent sees its
-  vehicle a few cm ahead of or behind p_d(γ) on average over the flight (±5 cm, different for
-  every vehicle and every flight; lockstep: fixed, +1.5 to +3.7 cm), and ᾱ turns a fleet-mean
-  along-track bias into γ̇ − γ̇_d: ≈ 1 s of γ per metre of mean bias by t = 15 s (γ(15 s) − 15 s
-  tracked the fleet-mean bias within 6 ms in every flight examined). Twice the largest shift seen
-  at first, 0.1 s (0.5 % of the mission), is the bound. The shift is common to the fleet —
-  coordination removes the differences — so the deviations are much smaller (measured ≤ 2.2 ms):
-  they are bounded by the two flights' arrival spreads, and 0.01 s, a fifth of the 0.05 s
-  requirement and a nineteenth of the a = 0 spread, still fails a SITL fleet that does not
-  coordinate.
-* **final γ** (γ_i at each run's last arrival) — within 0.01 s per vehicle: γ_i(t_last) =
-  t_f + (γ_i − γ_last), a difference of final coordination errors (measured ≤ 2.4 ms).
-* **peak coordination error** max_t max|γ_i − γ_j| — within 5 ms of 70.6 ms (7 %). It occurs
-  at 1.5 s and is set by the initial offsets through ᾱ, which both harnesses fly alike
-  (measured differences 0.06–1.6 ms).
-* **peak ‖e_PF‖** per vehicle — within 0.1 m: it is the start error (t ≈ 0), where SITL
-  vehicles hover within ~0.15 m (vertical) of the start point the lockstep vehicles are reset
-  to (measured differences ≤ 0.022 m).
+Tolerances (measured 2026-12-21: first arrival 0.12 ms after lockstep's, spreads equal to
+0.01 ms, the same numbers on every run and process layout):
 
-The decay of ‖ξ_TC‖ after the arrivals is checked in SITL too: the agents' real-time
-coordination must be the theory's linear system, as in lockstep (``predicted_fit``; 2 %,
-measured ≤ 0.13 %).
+* **arrival instants** — the fleet's common shift, mean_i Δ_i, within 5 ms, and each vehicle's
+  deviation from it, |Δ_i − mean Δ|, within 2 ms. (On the wall clock the common shift was
+  −37 to −82 ms: the simulator sent the messages it built after earlier physics steps of a
+  tick with the last, so agents read positions up to 7.5 ms fresher than they were, a
+  vehicle-dependent perception lag coordination turns into a common delay; fixed: messages
+  are built at the end of the tick.)
+* **final γ** (γ_i at each run's last arrival) — within 2 ms per vehicle.
+* **peak coordination error** max_t max|γ_i − γ_j| — within 2 ms of lockstep's.
+* **peak ‖e_PF‖** per vehicle — within 0.05 m: the start error (t ≈ 0), where the SITL
+  vehicles hover within the ground station's settle bound (0.05 m) of the start point the
+  lockstep vehicles are reset to.
 
-If an assertion fails, the message carries the agents' loop lateness (``vehicles/*/summary.json``
-→ ``loop``): on an overloaded machine, rerun before concluding anything. A virtual machine whose
-vCPUs are both kept busy loses them to its host for ~100 ms at a time, stopping every process of
-the fleet together; `SCHED_FIFO` does not help there (same section), so the fleet flies
-time-shared, as ``tcpf-fleet up`` does by default.
+The decay of ‖ξ_TC‖ after the arrivals is checked in SITL too: the agents' coordination must be
+the theory's linear system, as in lockstep (``predicted_fit``; 2 %).
+
+If an assertion fails, the message carries the agents' loop statistics
+(``vehicles/*/summary.json`` → ``loop``).
 """
 
 from __future__ import annotations
@@ -58,11 +52,11 @@ from tcpf_gcs.report import Analysis, Comparison, analyse, compare
 
 pytestmark = pytest.mark.slow
 
-ARRIVAL_SHIFT_S = 0.1
-ARRIVAL_DEVIATION_S = 0.01
-FINAL_GAMMA_S = 0.01
-PEAK_COORD_S = 0.005
-PEAK_E_PF_M = 0.1
+ARRIVAL_SHIFT_S = 0.005
+ARRIVAL_DEVIATION_S = 0.002
+FINAL_GAMMA_S = 0.002
+PEAK_COORD_S = 0.002
+PEAK_E_PF_M = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,7 +70,7 @@ class SitlFlight:
 
     def why(self) -> str:
         late = {v: round(s.get("lateness_p99_ms", float("nan")), 1) for v, s in self.loop.items()}
-        return f"agents' loop lateness p99 (ms): {late}; rerun if the machine was overloaded"
+        return f"agents' loop statistics: {late}"
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +78,7 @@ def flight(
     tmp_path_factory: pytest.TempPathFactory, cases: ModuleType, paper
 ) -> Iterator[SitlFlight]:
     run_dir = tmp_path_factory.mktemp("sitl") / "paper"
-    launcher = launch(cases.PAPER, run_dir)
+    launcher = launch(cases.PAPER, run_dir, clock="sim", processes=1)
     try:
         outcome = cases.fly_sitl(launcher, after_arrival_s=3.0)
     finally:

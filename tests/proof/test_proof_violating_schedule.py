@@ -37,6 +37,8 @@ from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.report import analyse
 from tcpf_gcs.theory.assumption3 import check_assumption3, min_window
 
+pytestmark = pytest.mark.wallclock
+
 NOT_CONVERGING_RATE_PER_S = 0.05
 """|observed decay rate| below this is "no decay": a time constant ≥ 20 s, longer than the whole
 mission (the paper's exact rate is 0.56 1/s, 11× this). Measured on the split schedule in
