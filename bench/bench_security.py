@@ -50,7 +50,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink (DESIGN §5)
+os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tests" / "integration")]

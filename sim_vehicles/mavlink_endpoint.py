@@ -1,7 +1,7 @@
 """The MAVLink 2 endpoint of a simulated vehicle: PX4 SITL's UDP links, streams and protocols.
 
 This is the one module of :mod:`sim_vehicles` that imports pymavlink. ``MAVLINK20=1`` is
-put in the environment before the import (DESIGN §5: without it pymavlink's ``mavutil``
+put in the environment before the import (without it pymavlink's ``mavutil``
 speaks MAVLink 1 and signing is a silent no-op); frames are built with the v2 dialect and
 the import fails loudly if that dialect is not MAVLink 2.
 
@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import os
 
-os.environ["MAVLINK20"] = "1"  # must precede any pymavlink import (DESIGN §5)
+os.environ["MAVLINK20"] = "1"  # must precede any pymavlink import
 
 import errno
 import hashlib

@@ -1,6 +1,6 @@
 """The one place where UDP/TCP ports are allocated.
 
-Vehicles use PX4 SITL's ports (DESIGN §2) for instance ``i`` (vehicle id ``i + 1``):
+Vehicles use PX4 SITL's ports for instance ``i`` (vehicle id ``i + 1``):
 
 =====================  ==============  ===========================================
 link                   vehicle listens vehicle sends to

@@ -2,7 +2,7 @@
 
 A schedule is a sequence of slots, each a digraph held for a duration: either repeated forever
 (``periodic``) or played once and followed by a tail digraph held forever (``finite``).
-Edge ``(i, j)`` means *i receives from j*: information flows j → i (DESIGN §2, the paper's
+Edge ``(i, j)`` means *i receives from j*: information flows j → i (the paper's
 convention). Public functions take and return *vehicle ids*; matrices are indexed by the
 position of a vehicle id in :attr:`Schedule.vehicle_ids`.
 

@@ -4,7 +4,7 @@ A :class:`FleetSession` is a process's single Zenoh session for one fleet. It
 
 * publishes :mod:`tcpf_gcs.wire` messages on ``tcpf/<fleet>/<vehicle>/<topic>`` (declared
   publishers are cached; each sender stream gets its own sequence numbers);
-* receives through ONE wildcard subscriber (``tcpf/<fleet>/**`` by default; DESIGN §5: the
+* receives through ONE wildcard subscriber (``tcpf/<fleet>/**`` by default; measured: the
   Python callback per sample dominates CPU, so one subscriber per process, not one per key),
   decodes and validates every sample (fleet tag, version, sender id against the key, replays)
   and hands accepted ones to handlers registered per message type; every drop is counted by
@@ -19,7 +19,7 @@ loop through a queue); a slow sample handler delays every later sample of that s
 
 Configuration (:class:`ZenohSettings`): the embedded default is one *router* session, hosted by
 the process that owns the fleet's rendezvous point, listening on ``tcp/127.0.0.1:<port>``, and
-every other process a *client* of it (DESIGN §5: 20 clients through one router use ~1.6 cores,
+every other process a *client* of it (measured: 20 clients through one router use ~1.6 cores,
 20 full-mesh peers saturate both). Multicast scouting is always off and nothing listens beyond
 the loopback interface unless a user's JSON5 file says so. The user's JSON5 file (routers on
 other hosts, TLS, user/password authentication) wins over every default. See

@@ -2,7 +2,7 @@
 
 Importable from any test module as ``from mav_client import MavClient`` (``tests/`` is on
 ``sys.path``). Importing it sets ``MAVLINK20`` before pymavlink is imported (MAVLink 2 and
-working signing, DESIGN §5).
+working signing).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing (DESIGN §5)
+os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing
 from pymavlink import mavutil
 
 mavlink = mavutil.mavlink

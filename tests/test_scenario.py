@@ -25,7 +25,7 @@ def test_paper_scenario_loads() -> None:
     pace = sc.mission.pace_profile
     assert pace.rate(15.0) == 1.0 and pace.rate(15.3) == 0.9
     assert sc.gamma0(4) == (0.0, 1.0)
-    # Vehicle 4 starts behind its desired position, the others ahead (DESIGN §3).
+    # Vehicle 4 starts behind its desired position, the others ahead (the paper's initial errors).
     for v in sc.vehicles:
         assert (v.initial_offset_enu_m[1] < 0) == (v.id == 4)
 

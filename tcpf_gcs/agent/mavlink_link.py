@@ -1,7 +1,7 @@
 """A :class:`~tcpf_gcs.agent.link.VehicleLink` over MAVLink 2/UDP to one autopilot.
 
 This is the one module of :mod:`tcpf_gcs` that imports pymavlink. ``MAVLINK20=1`` is put in
-the environment before the import (DESIGN §5: without it ``mavutil`` speaks MAVLink 1 and
+the environment before the import (without it ``mavutil`` speaks MAVLink 1 and
 signing is a silent no-op); frames are built and decoded with the v2 ``common`` dialect's
 codec objects (``MAVLink.decode`` and ``msg.pack``), never with ``mavutil`` connections, so
 that the link owns its socket and its timing.
@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import os
 
-os.environ["MAVLINK20"] = "1"  # must precede any pymavlink import (DESIGN §5)
+os.environ["MAVLINK20"] = "1"  # must precede any pymavlink import
 
 import contextlib
 import errno

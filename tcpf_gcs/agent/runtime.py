@@ -7,7 +7,7 @@ single :class:`~tcpf_gcs.zenoh_transport.FleetSession`. It measures its own loop
 (jitter), tick duration and missed periods, for the benchmarks and the flight logs.
 
 One agent per process is what a companion computer runs; co-hosting many in one process is
-how a single machine flies a large simulated fleet (DESIGN §5: one Python callback per received
+how a single machine flies a large simulated fleet (one Python callback per received
 sample is the cost that matters, and one session per process keeps it down).
 """
 

@@ -3,7 +3,7 @@
 The paper's law makes the vehicles agree on γ; *when* they arrive depends on the desired pace
 γ̇_d(t) and on how far the path-following errors pushed γ ahead or behind (the paper's own run
 slows to γ̇_d = 0.9 at 15.3 s and arrives ≈ 0.4 s late). A ground station that wants the
-planned arrival instant adjusts γ̇_d during the flight (DESIGN §3, beyond the paper): every
+planned arrival instant adjusts γ̇_d during the flight (beyond the paper): every
 ``period_s`` it announces, ``lead_s`` ahead in mission time, the pace
 
     γ̇_d = (t_f − γ̄(t_a)) / (t_f − t_a),   t_a = t + lead_s,

@@ -14,7 +14,7 @@ Where γ settles: in the deviations δγ = γ − γ_ref(t)1 (γ_ref = ∫γ̇_d
 [δγ; δγ̇] has the eigenvalue 1 of its monodromy with right eigenvector [1; 0]. Its left
 eigenvector ℓ = [ℓ_γ; ℓ_γ̇] (normalised Σℓ_γ = 1) gives the consensus offset
 c = ℓ_γᵀδγ(0) + ℓ_γ̇ᵀδγ̇(0). For a constant Laplacian, ℓ_γ is the left null vector w of L and
-ℓ_γ̇ = w/b; on a digraph w is *not* uniform (DESIGN §4).
+ℓ_γ̇ = w/b; on a digraph w is *not* uniform (docs/theory.md § Findings).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from typing import Any
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 (DESIGN §5)
+os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2
 from px4_reference import PX4_OFFBOARD_MESSAGES
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing (DESIGN §5)
+os.environ["MAVLINK20"] = "1"  # before pymavlink: MAVLink 2 and working signing
 
 import pytest
 from fleet_helpers import assert_all_down, launch, wait_until

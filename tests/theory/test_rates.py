@@ -79,7 +79,7 @@ def test_consensus_value_matches_simulation() -> None:
     settled = run.gamma[-1] - run.t_s[-1]
     assert np.ptp(settled) < 1e-6
     assert settled.mean() == pytest.approx(w.settled_offset(g0, gd0, 1.0), abs=1e-6)
-    # On this digraph the weights are far from uniform (DESIGN §4): the mean would be wrong.
+    # On this digraph the weights are far from uniform (docs/theory.md § Findings): the mean would be wrong.
     assert abs(settled.mean() - (g0.mean() + (gd0 - 1).mean() / g.b)) > 0.01
 
 
