@@ -19,12 +19,14 @@ demo: $(STAMP)
 # few flights on the wall clock alone, so that no other test competes with their real time.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -n 2 --dist loadgroup --hypothesis-profile=ci -m "not wallclock"
 	$(PY) -m pytest --hypothesis-profile=ci -m wallclock
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all

@@ -67,13 +67,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from bench.bench_zenoh import bench_raw_rtt
+from tcpf_core.ports import find_free_plan
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import run_mission
 from tcpf_gcs.lockstep import LockstepHarness, run_lockstep
 from tcpf_gcs.montecarlo import machine_info, wait_for_quiet
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.scenario import load_scenario
 
 SCENARIOS = {
     5: "scenarios/paper_5quad.toml",

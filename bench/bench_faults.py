@@ -52,7 +52,7 @@ from test_sitl_faults import (  # noqa: E402
     fly_faults,
 )
 
-from tcpf_gcs.wire import DropReason  # noqa: E402
+from tcpf_core.transport.wire import DropReason  # noqa: E402
 
 _NAN = float("nan")
 

@@ -34,13 +34,13 @@ from typing import Any
 
 from bench import mission_cases as mc
 from bench.bench_agent import background_load
+from tcpf_core.ports import find_free_plan
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.cli.gcs_common import fleet_clock
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import run_mission
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.scenario import load_scenario
 
 OUT = Path("out/bench")
 SCENARIOS = {
@@ -139,9 +139,9 @@ def lockstep(n: int) -> dict[str, Any]:
 
 
 def _dummy(port: int, role: str, name: str) -> None:
-    from tcpf_gcs.fleetclock.participant import TickClock, TickParticipant
-    from tcpf_gcs.fleetclock.protocol import ParticipantId
-    from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+    from tcpf_core.transport.fleetclock.participant import TickClock, TickParticipant
+    from tcpf_core.transport.fleetclock.protocol import ParticipantId
+    from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 
     s = FleetSession("fcbench", ZenohSettings.loopback_client(port), receive=())
     p = TickParticipant(s, ParticipantId(role, name), clock=TickClock())
@@ -156,9 +156,9 @@ def _dummy(port: int, role: str, name: str) -> None:
 
 def protocol_overhead(participants: int, ticks: int = 1000) -> dict[str, Any]:
     """Wall ms per tick of the clock with ``participants`` dummies (half vehicles, half agents)."""
-    from tcpf_gcs.fleetclock.authority import ClockAuthority
-    from tcpf_gcs.fleetclock.protocol import ParticipantId
-    from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+    from tcpf_core.transport.fleetclock.authority import ClockAuthority
+    from tcpf_core.transport.fleetclock.protocol import ParticipantId
+    from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 
     port = find_free_plan(1, start=9700).zenoh(0)
     router = FleetSession("fcbench", ZenohSettings.loopback_router(port), receive=())

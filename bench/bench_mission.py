@@ -46,12 +46,12 @@ from typing import Any
 
 from bench import mission_cases as mc
 from bench.bench_agent import background_load, scheduling_label
+from tcpf_core.ports import find_free_plan
+from tcpf_core.scenario import Scenario, load_scenario
 from tcpf_gcs.cli import main as gcs_main
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.report import Analysis, analyse, compare
-from tcpf_gcs.scenario import Scenario, load_scenario
 
 EMULATION: dict[str, dict[str, float]] = {
     "loss20": {"loss": 0.2},

@@ -35,6 +35,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.montecarlo import (
     CampaignConfig,
     RunResult,
@@ -45,7 +46,6 @@ from tcpf_gcs.montecarlo import (
     wait_for_quiet,
     write_campaign,
 )
-from tcpf_gcs.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 EDGES_S = (0.0, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)

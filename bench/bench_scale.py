@@ -56,8 +56,8 @@ from test_scale import (  # noqa: E402  (the flights live with their tests)
     vertical_limits_m_s,
 )
 
+from tcpf_core.scenario import load_scenario  # noqa: E402
 from tcpf_gcs.montecarlo import machine_info, wait_for_quiet  # noqa: E402
-from tcpf_gcs.scenario import load_scenario  # noqa: E402
 
 SCENARIOS = {
     5: Path("scenarios/paper_5quad.toml"),

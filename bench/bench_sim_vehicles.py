@@ -42,10 +42,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles.dynamics import BatchedDynamics, model_constants, step_flat
 from sim_vehicles.mavlink_endpoint import MavlinkEndpoint
-from sim_vehicles.params import QuadrotorParams, TurbulenceParams, WindParams
 from sim_vehicles.px4 import FlightMode
 from sim_vehicles.vehicle import SimVehicle
-from tcpf_gcs.ports import PortPlan, find_free_plan
+from tcpf_core.ports import PortPlan, find_free_plan
+from tcpf_core.vehicle_model import QuadrotorParams, TurbulenceParams, WindParams
 
 OUT = Path("out/bench/sim_vehicles.json")
 PREFIX = "tcpf-sim-vehicle"

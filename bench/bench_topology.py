@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcpf_gcs.theory import assumption3 as a3
-from tcpf_gcs.topology import Schedule
+from tcpf_core.theory import assumption3 as a3
+from tcpf_core.topology import Schedule
 
 DELTA = Fraction(5, 1000)
 

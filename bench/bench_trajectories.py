@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.trajectories import (
+from tcpf_core.scenario import load_scenario
+from tcpf_core.trajectories import (
     FleetTrajectories,
     certify_fleet_separation,
     certify_plan,

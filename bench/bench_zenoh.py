@@ -10,8 +10,9 @@ Run ``.venv/bin/python -m bench.bench_zenoh``; prints a table and writes the raw
      latency benchmarks compare against;
    * ``raw_callback``: plain Zenoh with a callback on both sides (Zenoh's callback thread,
      then a wake-up of the waiting thread): the threading FleetSession has;
-   * ``fleet``: the same exchange as :class:`~tcpf_gcs.wire.Coord` messages through
-     :class:`~tcpf_gcs.zenoh_transport.FleetSession` (encode, publish, validate, dispatch to a
+   * ``fleet``: the same exchange as :class:`~tcpf_core.transport.wire.Coord` messages through
+     :class:`~tcpf_core.transport.zenoh_transport.FleetSession` (encode, publish, validate,
+     dispatch to a
      handler on Zenoh's thread), reported as a ratio to ``raw``.
 
 2. **Codec**: encode (header and body construction included) and decode of one Coord, µs.
@@ -39,10 +40,10 @@ from typing import Any
 
 import zenoh
 
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.realtime import restore, set_thread_fifo
-from tcpf_gcs.wire import Coord, Header, decode, encode, fleet_tag
-from tcpf_gcs.zenoh_transport import FleetSession, Received, ZenohSettings
+from tcpf_core.ports import find_free_plan
+from tcpf_core.realtime import restore, set_thread_fifo
+from tcpf_core.transport.wire import Coord, Header, decode, encode, fleet_tag
+from tcpf_core.transport.zenoh_transport import FleetSession, Received, ZenohSettings
 
 FLEET = "bench"
 PAYLOAD = bytes(48)

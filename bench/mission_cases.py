@@ -45,16 +45,16 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import expm
 
+from tcpf_core.clock import SystemClock, WaitClock
+from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.theory.rates import full_error_matrix
+from tcpf_core.topology import laplacian
 from tcpf_gcs.cli.gcs_common import fleet_clock
-from tcpf_gcs.clock import SystemClock, WaitClock
 from tcpf_gcs.fleet.launcher import FleetLauncher
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionOutcome, run_mission
 from tcpf_gcs.report.series import FleetSeries
 from tcpf_gcs.report.summary import DecayFit, RunSummary, fit_decay
-from tcpf_gcs.scenario import Scenario, load_scenario
-from tcpf_gcs.theory.rates import full_error_matrix
-from tcpf_gcs.topology import laplacian
 
 __all__ = [
     "PAPER",

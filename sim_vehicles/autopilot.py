@@ -39,10 +39,10 @@ from sim_vehicles.controllers import (
 )
 from sim_vehicles.dynamics import GRAVITY_M_S2
 from sim_vehicles.parameters import ParameterStore
-from sim_vehicles.params import QuadrotorParams
 from sim_vehicles.px4 import FlightMode, LandedState, MavResult, MavSeverity
 from sim_vehicles.rotations import Quat, Vec3, quat_from_yaw, quat_to_euler, wrap_pi
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.vehicle_model import QuadrotorParams
 
 __all__ = [
     "SETPOINT_LIMITS",

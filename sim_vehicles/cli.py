@@ -36,10 +36,10 @@ from sim_vehicles.mavlink_endpoint import (
 )
 from sim_vehicles.runner import VehicleHost
 from sim_vehicles.vehicle import SimVehicle
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.ports import PortPlan
-from tcpf_gcs.realtime import add_rt_priority_argument, apply_rt_priority
-from tcpf_gcs.scenario import Scenario, load_scenario
+from tcpf_core.config import ConfigError
+from tcpf_core.ports import PortPlan
+from tcpf_core.realtime import add_rt_priority_argument, apply_rt_priority
+from tcpf_core.scenario import Scenario, load_scenario
 
 __all__ = ["build_parser", "main"]
 
@@ -157,9 +157,9 @@ def _join_clock(
 ) -> object:
     """A participant of the fleet clock for these vehicles (a Zenoh client of the fleet's
     loopback router), joined."""
-    from tcpf_gcs.fleetclock.participant import TickParticipant
-    from tcpf_gcs.fleetclock.protocol import ParticipantId, participant_name
-    from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+    from tcpf_core.transport.fleetclock.participant import TickParticipant
+    from tcpf_core.transport.fleetclock.protocol import ParticipantId, participant_name
+    from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 
     name = participant_name("vehicle", [v.vehicle_id for v in vehicles])
     session = FleetSession(
@@ -214,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tick_clock = None
     unix_clock = time.time
     if args.clock == "sim":
-        from tcpf_gcs.fleetclock.participant import TickClock
+        from tcpf_core.transport.fleetclock.participant import TickClock
 
         tick_clock = TickClock()
         unix_clock = lambda: tick_clock.wall_ns() * 1e-9  # noqa: E731

@@ -41,8 +41,8 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_vehicles.params import QuadrotorParams
 from sim_vehicles.rotations import Quat, Vec3, quat_to_euler
+from tcpf_core.vehicle_model import QuadrotorParams
 
 __all__ = [
     "GRAVITY_M_S2",

@@ -54,10 +54,10 @@ from sim_vehicles.autopilot import SetpointResult
 from sim_vehicles.parameters import ParamSetResult
 from sim_vehicles.px4 import FlightMode, MainMode, MavResult, base_mode_flags
 from sim_vehicles.vehicle import SimVehicle, TelemetryView
-from tcpf_gcs.frames import Geodetic
-from tcpf_gcs.ports import PortInUseError, VehiclePorts
-from tcpf_gcs.setpoints import AttitudeMask, AttitudeTarget, PositionTarget
-from tcpf_gcs.signing_keys import load_signing_key, parse_signing_key
+from tcpf_core.frames import Geodetic
+from tcpf_core.ports import PortInUseError, VehiclePorts
+from tcpf_core.setpoints import AttitudeMask, AttitudeTarget, PositionTarget
+from tcpf_core.signing_keys import load_signing_key, parse_signing_key
 
 if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - guards the import above
     raise ImportError("pymavlink's v20 dialect is not MAVLink 2; check the installation")
@@ -511,7 +511,7 @@ class MavlinkEndpoint:
     vehicle
         The vehicle (its id is the MAVLink system id).
     ports
-        Its four ports (``tcpf_gcs.ports.PortPlan.vehicle``).
+        Its four ports (``tcpf_core.ports.PortPlan.vehicle``).
     bind_host
         Address the listening sockets bind to.
     remote_host

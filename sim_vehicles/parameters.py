@@ -17,7 +17,7 @@ from enum import Enum
 from typing import Literal
 
 from sim_vehicles.dynamics import hover_thrust_fraction
-from sim_vehicles.params import QuadrotorParams
+from tcpf_core.vehicle_model import QuadrotorParams
 
 __all__ = [
     "PARAMETER_TABLE_BEGIN",

@@ -39,7 +39,7 @@ from sim_vehicles.mavlink_endpoint import MavlinkEndpoint
 from sim_vehicles.vehicle import SimVehicle
 
 if TYPE_CHECKING:
-    from tcpf_gcs.fleetclock.participant import TickParticipant
+    from tcpf_core.transport.fleetclock.participant import TickParticipant
 
 __all__ = ["LoopStats", "StepTimeHistogram", "VehicleHost", "select_wait"]
 
@@ -444,7 +444,7 @@ class VehicleHost:
         ``steps_per_tick`` physics steps back to back, send the due messages (as in
         :meth:`run`), acknowledge with the datagrams sent per port.
         """
-        from tcpf_gcs.fleetclock.participant import UdpSource
+        from tcpf_core.transport.fleetclock.participant import UdpSource
 
         n = self.steps_per_tick
         udp = UdpSource(self._datagrams_received, self._pump)

@@ -28,8 +28,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from sim_vehicles.params import Gust, TurbulenceParams, WindParams
 from sim_vehicles.rotations import Vec3
+from tcpf_core.vehicle_model import Gust, TurbulenceParams, WindParams
 
 __all__ = [
     "DrydenFilter",

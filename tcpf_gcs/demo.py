@@ -23,14 +23,14 @@ from pathlib import Path
 
 from rich.console import Console
 
+from tcpf_core.ports import find_free_plan
+from tcpf_core.scenario import load_scenario
+from tcpf_core.theory.assumption3 import check_assumption3
+from tcpf_core.theory.rates import exact_rate
 from tcpf_gcs.fleet.launcher import FleetError, FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionError, run_mission
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.theory.assumption3 import check_assumption3
-from tcpf_gcs.theory.rates import exact_rate
 
 __all__ = ["main"]
 

@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from sim_vehicles.params import Gust, WindParams
-from tcpf_gcs.clock import Clock, SystemClock
+from tcpf_core.clock import Clock, SystemClock
+from tcpf_core.scenario import Scenario
+from tcpf_core.vehicle_model import Gust, WindParams
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.scenario import Scenario
 
 __all__ = [
     "CampaignConfig",

@@ -11,8 +11,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from tcpf_core.ports import check_free, find_free_plan
 from tcpf_gcs.fleet.launcher import FleetLauncher, FleetOptions
-from tcpf_gcs.ports import check_free, find_free_plan
 
 DROP_SYS_NICE = ("setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice")
 """Prefix of a command run without CAP_SYS_NICE (with RLIMIT_RTPRIO 0: no real-time priority);
@@ -81,7 +81,7 @@ class FleetHands:
         """On ``--clock sim``: wait, in wall time and without letting fleet time pass, until
         the clock has seen participant ``who`` (``role/name``: a process just (re)started);
         it is counted from the next phase, so its start-up costs the fleet no time."""
-        from tcpf_gcs.fleetclock.participant import query_clock
+        from tcpf_core.transport.fleetclock.participant import query_clock
 
         def seen() -> bool:
             info = query_clock(self.session, 1.0)

@@ -3,7 +3,7 @@
 Every process is started with ``sys.executable -m sim_vehicles.cli``, waited for on its ready
 lines with a bound, and stopped (SIGCONT, SIGTERM, then SIGKILL) and reaped by
 :func:`sim_factory`'s owner. Ports come from :func:`random_plan` (a free block of
-:func:`tcpf_gcs.ports.find_free_plan` at a random offset, so that suites running at the same
+:func:`tcpf_core.ports.find_free_plan` at a random offset, so that suites running at the same
 time on the host rarely collide). Used by ``tests/sim_vehicles`` and ``tests/agent``.
 """
 
@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from tcpf_gcs.ports import PortPlan, VehiclePorts, find_free_plan
+from tcpf_core.ports import PortPlan, VehiclePorts, find_free_plan
 
 __all__ = ["PREFIX", "Ready", "SimProcess", "random_plan", "sim_factory"]
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.integrate import solve_ivp
 
-from tcpf_gcs.coordination import (
+from tcpf_core.coordination import (
     Gains,
     PaceProfile,
     alpha_bar,
@@ -22,8 +22,8 @@ from tcpf_gcs.coordination import (
     q_matrix,
     xi_tc,
 )
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.topology import laplacian
+from tcpf_core.scenario import load_scenario
+from tcpf_core.topology import laplacian
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tcpf_core.scenario import reference_markdown
 from tcpf_gcs.cli.scenario import BEGIN, END
-from tcpf_gcs.scenario import reference_markdown
 
 
 def test_scenario_key_reference_is_current() -> None:

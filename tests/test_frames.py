@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs.frames import (
+from tcpf_core.frames import (
     Geodetic,
     LocalProjection,
     enu_to_ned,
@@ -68,7 +68,7 @@ def test_vehicle_frame_round_trip(x, y, z, ox, oy) -> None:
 def test_frame_map_affine_is_exact_to_a_few_mm(x, y, z, ox, oy) -> None:
     """The agent's affine ENU → NED map agrees with the exact geodetic route: < 5 mm at 5 km,
     < 1 µm within 300 m of the vehicle origin."""
-    from tcpf_gcs.frames import FrameMap
+    from tcpf_core.frames import FrameMap
 
     vehicle_origin = LocalProjection(ORIGIN).enu_to_geodetic([ox, oy, 0.0])
     fm = FrameMap(ORIGIN, vehicle_origin)

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.scenario import load_scenario
 
 PAPER = load_scenario("scenarios/paper_5quad.toml")
 

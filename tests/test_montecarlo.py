@@ -16,8 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tcpf_core.clock import SimClock
+from tcpf_core.scenario import Scenario, load_scenario, loads_scenario
 from tcpf_gcs.cli import main
-from tcpf_gcs.clock import SimClock
 from tcpf_gcs.montecarlo import (
     CampaignConfig,
     RunDraw,
@@ -30,7 +31,6 @@ from tcpf_gcs.montecarlo import (
     variant,
     wait_for_quiet,
 )
-from tcpf_gcs.scenario import Scenario, load_scenario, loads_scenario
 
 PAPER = "scenarios/paper_5quad.toml"
 

@@ -6,7 +6,7 @@ import socket
 
 import pytest
 
-from tcpf_gcs.ports import PortInUseError, PortPlan, check_free, find_free_plan
+from tcpf_core.ports import PortInUseError, PortPlan, check_free, find_free_plan
 
 
 def test_px4_sitl_ports() -> None:

@@ -1,4 +1,4 @@
-"""Real-time scheduling (tcpf_gcs.realtime): threads under SCHED_FIFO, refusals that say why.
+"""Real-time scheduling (tcpf_core.realtime): threads under SCHED_FIFO, refusals that say why.
 
 Policies are changed only in child processes (never in the pytest worker). Whether this machine
 grants SCHED_FIFO at all is probed with the bare system call in a throwaway child; each test
@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 from fleet_helpers import DROP_SYS_NICE
 
-from tcpf_gcs.realtime import ThreadPolicy, check_priority, thread_policies
+from tcpf_core.realtime import ThreadPolicy, check_priority, thread_policies
 
 
 def _child(code: str) -> dict[str, object]:
@@ -85,7 +85,7 @@ def test_fifo_is_set_inherited_by_new_threads_and_restored(fifo_granted: bool) -
     out = _child(
         """
         import json, os, threading
-        from tcpf_gcs.realtime import RealtimeError, restore, set_thread_fifo, thread_policies
+        from tcpf_core.realtime import RealtimeError, restore, set_thread_fifo, thread_policies
 
         def policies(**tids):
             by_tid = {p.tid: [p.policy_name, p.priority] for p in thread_policies()}
@@ -125,7 +125,7 @@ def test_refusal_names_the_missing_privilege() -> None:
     out = _child(
         """
         import json, os, resource
-        from tcpf_gcs.realtime import RealtimeError, set_thread_fifo
+        from tcpf_core.realtime import RealtimeError, set_thread_fifo
 
         resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
         if os.geteuid() == 0:  # drop root (and with it CAP_SYS_NICE)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.scenario import load_scenario, loads_scenario
+from tcpf_core.config import ConfigError
+from tcpf_core.scenario import load_scenario, loads_scenario
 
 BAD = sorted(Path("tests/data/bad_scenarios").glob("*.toml"))
 
@@ -65,7 +65,7 @@ def test_committed_scenarios_round_trip_through_toml(path: Path) -> None:
     """Writing a scenario and reading it back gives the same scenario (exact decimals kept)."""
     import dataclasses
 
-    from tcpf_gcs.config import to_toml
+    from tcpf_core.config import to_toml
 
     if path.name.endswith(".plan.toml"):
         pytest.skip("a planner spec, not a scenario")

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs.config import FieldError
-from tcpf_gcs.topology import Schedule, laplacian
+from tcpf_core.config import FieldError
+from tcpf_core.topology import Schedule, laplacian
 
 
 def _paper() -> Schedule:

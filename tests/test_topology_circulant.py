@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs.theory.assumption3 import check_assumption3, spanning_tree
-from tcpf_gcs.theory.rates import consensus_weights, exact_rate
-from tcpf_gcs.topology import circulant_schedule
+from tcpf_core.theory.assumption3 import check_assumption3, spanning_tree
+from tcpf_core.theory.rates import consensus_weights, exact_rate
+from tcpf_core.topology import circulant_schedule
 
 
 def test_slots_hold_the_offset_edges() -> None:

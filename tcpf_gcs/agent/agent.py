@@ -7,15 +7,16 @@ An :class:`Agent` composes
 * the vehicle's trajectory and the path-following controller (:mod:`tcpf_gcs.agent.pathfollow`),
 * the coordination law with the link schedule applied on receive
   (:mod:`tcpf_gcs.agent.coordinator`),
-* a transport (a Zenoh :class:`~tcpf_gcs.zenoh_transport.FleetSession`, or the lockstep
+* a transport (a Zenoh :class:`~tcpf_core.transport.zenoh_transport.FleetSession`, or the lockstep
   harness's in-process bus) for γ, telemetry, the pace profile and GCS commands,
 
 and advances them one :meth:`Agent.tick` at a time (``coord_rate_hz``) from an injected
-:class:`~tcpf_gcs.clock.Clock`. Nothing in it blocks: GCS commands arrive from transport threads
+:class:`~tcpf_core.clock.Clock`. Nothing in it blocks: GCS commands arrive from transport threads
 into a queue and are answered through Futures completed by later ticks; vehicle commands are
 tickets the link completes.
 
-Phases (:class:`~tcpf_gcs.wire.AgentPhase`): IDLE → (PREPARE) PREPARING, flying in OFFBOARD to
+Phases (:class:`~tcpf_core.transport.wire.AgentPhase`): IDLE → (PREPARE) PREPARING, flying in
+OFFBOARD to
 the start point p_d(0) + the scenario's initial offset → READY, holding there → (START: mission
 time 0 is a UTC instant) RUNNING → ARRIVED when γ ≥ t_f (the end point is held and γ still
 shared). HOLD, LAND, RTL and ABORT hand the vehicle over to its autopilot (HANDED_OVER). If the
@@ -23,7 +24,8 @@ autopilot leaves OFFBOARD after the MAVLink link was down or the agent's own set
 stalled (its offboard-loss failsafe), the agent asks for OFFBOARD again once the link is back;
 any other mode change is someone else's decision (a pilot, a GCS) and the agent hands over.
 
-Every agent publishes the γ̇_d profile it flies (:class:`~tcpf_gcs.wire.Pace`: the scenario's,
+Every agent publishes the γ̇_d profile it flies (:class:`~tcpf_core.transport.wire.Pace`: the
+scenario's,
 changed by the PACE commands it accepted) once a second and at once when it accepts a PACE; an
 agent restarted mid-flight takes up the newest profile its peers publish when it rejoins (a
 running agent never adopts a peer's profile: the GCS's PACE commands decide).
@@ -40,29 +42,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from tcpf_gcs.agent.config import AgentConfig
-from tcpf_gcs.agent.coordinator import Coordinator, LinkEmulator, LinkSettings
-from tcpf_gcs.agent.flightlog import FlightLog, FlightRow, format_setpoint_columns
-from tcpf_gcs.agent.link import (
-    CommandResult,
-    CommandTicket,
-    VehicleCommand,
-    VehicleLink,
-    VehicleState,
-)
-from tcpf_gcs.agent.pathfollow import (
-    position_setpoint,
-    position_setpoint_from_trajectory,
-    rates_setpoint,
-    reference_from_trajectory,
-)
-from tcpf_gcs.clock import Clock
-from tcpf_gcs.coordination import PaceProfile, alpha_bar_vec3
-from tcpf_gcs.frames import FrameMap
-from tcpf_gcs.scenario import Scenario
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
-from tcpf_gcs.trajectories import Trajectory
-from tcpf_gcs.wire import (
+from tcpf_core.agent_config import AgentConfig
+from tcpf_core.clock import Clock
+from tcpf_core.coordination import PaceProfile, alpha_bar_vec3
+from tcpf_core.frames import FrameMap
+from tcpf_core.scenario import Scenario
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.trajectories import Trajectory
+from tcpf_core.transport.wire import (
     MAX_PACE_KNOTS,
     AgentPhase,
     Command,
@@ -77,6 +64,21 @@ from tcpf_gcs.wire import (
     Reply,
     ReplyStatus,
     Telemetry,
+)
+from tcpf_gcs.agent.coordinator import Coordinator, LinkEmulator, LinkSettings
+from tcpf_gcs.agent.flightlog import FlightLog, FlightRow, format_setpoint_columns
+from tcpf_gcs.agent.link import (
+    CommandResult,
+    CommandTicket,
+    VehicleCommand,
+    VehicleLink,
+    VehicleState,
+)
+from tcpf_gcs.agent.pathfollow import (
+    position_setpoint,
+    position_setpoint_from_trajectory,
+    rates_setpoint,
+    reference_from_trajectory,
 )
 
 __all__ = ["Agent", "AgentTransport", "Phase"]

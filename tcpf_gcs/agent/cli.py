@@ -20,15 +20,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from tcpf_core.clock import SystemClock
+from tcpf_core.config import ConfigError
+from tcpf_core.ports import PortInUseError, PortPlan
+from tcpf_core.realtime import add_rt_priority_argument, apply_rt_priority
+from tcpf_core.scenario import load_scenario
+from tcpf_core.transport.fleetclock.participant import ClockStall, TickClock, TickParticipant
+from tcpf_core.transport.fleetclock.protocol import ParticipantId, participant_name
 from tcpf_gcs.agent.link import VehicleLink
 from tcpf_gcs.agent.runtime import AgentHost, coord_receive_patterns
-from tcpf_gcs.clock import SystemClock
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.fleetclock.participant import ClockStall, TickClock, TickParticipant
-from tcpf_gcs.fleetclock.protocol import ParticipantId, participant_name
-from tcpf_gcs.ports import PortInUseError, PortPlan
-from tcpf_gcs.realtime import add_rt_priority_argument, apply_rt_priority
-from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["main"]
 
@@ -91,6 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tcpf-agent``; returns the exit status."""
     args = build_parser().parse_args(argv)
     # Imported here: pymavlink and zenoh are only loaded by the process that uses them.
+    from tcpf_core.transport.zenoh_transport import FleetSession, TransportError, ZenohSettings
     from tcpf_gcs.agent.mavlink_link import (
         MavlinkLink,
         MavlinkSettings,
@@ -98,7 +99,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         offboard_url,
     )
     from tcpf_gcs.agent.mavlink_relay import MavlinkRelay, relay_receive_patterns
-    from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
 
     try:
         scenario = load_scenario(args.scenario)

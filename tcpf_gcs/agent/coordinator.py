@@ -23,8 +23,8 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from tcpf_gcs.coordination import Gains, PaceProfile, coordination_accel
-from tcpf_gcs.topology import Schedule
+from tcpf_core.coordination import Gains, PaceProfile, coordination_accel
+from tcpf_core.topology import Schedule
 
 _NOBODY: frozenset[int] = frozenset()
 
@@ -104,7 +104,7 @@ class LinkStats:
 
 
 class ScheduleTable:
-    """One vehicle's view of a :class:`~tcpf_gcs.topology.Schedule` at float mission times.
+    """One vehicle's view of a :class:`~tcpf_core.topology.Schedule` at float mission times.
 
     :meth:`slot`, :attr:`switch_after`, :attr:`rows` and :attr:`active` give what
     ``Schedule.slot_index_at``, ``next_switch_after_s``, ``neighbours_at(me, ·)`` and
@@ -428,7 +428,7 @@ class Coordinator:
     ) -> None:
         """One RK4 step of the law on [t0, t1] with the neighbour set held.
 
-        The law is :func:`~tcpf_gcs.coordination.coordination_accel` with the coupling
+        The law is :func:`~tcpf_core.coordination.coordination_accel` with the coupling
         Σ_j (γ − γ_j(t)), γ_j(t) = γ_j + γ̇_j·(t − t_j), written out with the same operations
         in the same order (so the same floats) as :meth:`_rk4_reference`, which
         ``tests/agent/test_tick_equivalence.py`` compares it with. Only what does not depend

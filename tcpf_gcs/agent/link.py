@@ -5,7 +5,7 @@ implementations exist:
 
 * :class:`tcpf_gcs.agent.mavlink_link.MavlinkLink` — MAVLink 2 over UDP to PX4 (SITL or real),
   ArduPilot, or a ``sim_vehicles`` process (the one module of tcpf_gcs that imports pymavlink);
-* :class:`tcpf_gcs.agent.direct_link.DirectLink` — straight calls into a ``SimVehicle`` for the
+* :class:`tcpf_gcs.lockstep.direct_link.DirectLink` — straight calls into a ``SimVehicle`` for the
   lockstep harness (no sockets, no clock).
 
 Commands are asynchronous: :meth:`VehicleLink.submit` returns a :class:`CommandTicket` at once
@@ -23,8 +23,8 @@ import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
-from tcpf_gcs.frames import Geodetic
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.frames import Geodetic
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
 
 __all__ = [
     "CommandResult",

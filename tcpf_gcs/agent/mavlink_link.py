@@ -72,6 +72,11 @@ from typing import IO, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from tcpf_core.clock import Clock, SystemClock
+from tcpf_core.frames import FrameMap, Geodetic
+from tcpf_core.ports import PortInUseError, VehiclePorts
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.signing_keys import load_signing_key, parse_signing_key
 from tcpf_gcs.agent.link import (
     CommandResult,
     CommandTicket,
@@ -80,11 +85,6 @@ from tcpf_gcs.agent.link import (
     VehicleLink,
     VehicleState,
 )
-from tcpf_gcs.clock import Clock, SystemClock
-from tcpf_gcs.frames import FrameMap, Geodetic
-from tcpf_gcs.ports import PortInUseError, VehiclePorts
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
-from tcpf_gcs.signing_keys import load_signing_key, parse_signing_key
 
 if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - guards the import above
     raise ImportError("pymavlink's v20 dialect is not MAVLink 2; check the installation")
@@ -790,7 +790,7 @@ class MavlinkLink(VehicleLink):
     clock
         Wall clock for tlog and signing timestamps, and the link clock's origin; the
         ``now_s`` given to :meth:`poll` and :meth:`send_setpoint` must be its
-        ``monotonic()`` (default :class:`~tcpf_gcs.clock.SystemClock`).
+        ``monotonic()`` (default :class:`~tcpf_core.clock.SystemClock`).
     settings
         Everything else (:class:`MavlinkSettings`).
 

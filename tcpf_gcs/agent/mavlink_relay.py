@@ -3,7 +3,7 @@
 A :class:`MavlinkRelay` sits beside one vehicle's :class:`~tcpf_gcs.agent.mavlink_link.MavlinkLink`
 in the agent process:
 
-* **uplink** — every :class:`~tcpf_gcs.wire.MavlinkFrame` a ground station publishes on
+* **uplink** — every :class:`~tcpf_core.transport.wire.MavlinkFrame` a ground station publishes on
   ``tcpf/<fleet>/<id>/mavlink/up`` is handed to :meth:`MavlinkLink.inject` unchanged (the
   vehicle answers to the agent's socket, and the answer comes back down);
 * **downlink** — every frame the link accepts from the vehicle (:meth:`MavlinkLink.on_frame`)
@@ -17,7 +17,7 @@ Cost. The offboard link carries some 400 frames/s per vehicle, so the relay
   bridge, the relay costs one cheap callback per frame and publishes nothing;
 * **batches** the downlink: frames are collected during the link's poll and published once per
   ``flush_period_s`` (default 20 ms), in messages of at most
-  :data:`~tcpf_gcs.wire.MAX_MAVLINK_BYTES`, always on whole-frame boundaries.
+  :data:`~tcpf_core.transport.wire.MAX_MAVLINK_BYTES`, always on whole-frame boundaries.
 
 The batching needs a call after each :meth:`~tcpf_gcs.agent.link.VehicleLink.poll`: the agent
 process wraps its link in :class:`RelayedLink` (:meth:`MavlinkRelay.wrap`), which is the link
@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from tcpf_gcs.wire import MAX_MAVLINK_BYTES, Direction, MavlinkFrame
+from tcpf_core.transport.wire import MAX_MAVLINK_BYTES, Direction, MavlinkFrame
 
 __all__ = ["MavlinkRelay", "RelayCounters", "RelayedLink", "relay_receive_patterns"]
 

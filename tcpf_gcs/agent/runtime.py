@@ -3,7 +3,8 @@
 :class:`AgentHost` runs one or more :class:`~tcpf_gcs.agent.agent.Agent` in real time on the
 wall clock: every agent ticks once per period (``coord_rate_hz``) against a deadline schedule
 (``k·period`` from the start, so late ticks do not accumulate drift), all sharing the process's
-single :class:`~tcpf_gcs.zenoh_transport.FleetSession`. It measures its own loop: tick lateness
+single :class:`~tcpf_core.transport.zenoh_transport.FleetSession`. It measures its own loop: tick
+lateness
 (jitter), tick duration and missed periods, for the benchmarks and the flight logs.
 
 One agent per process is what a companion computer runs; co-hosting many in one process is
@@ -23,14 +24,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tcpf_core.clock import Clock, SystemClock
+from tcpf_core.scenario import Scenario
 from tcpf_gcs.agent.agent import Agent
 from tcpf_gcs.agent.flightlog import FlightLog
 from tcpf_gcs.agent.link import VehicleLink
-from tcpf_gcs.clock import Clock, SystemClock
-from tcpf_gcs.scenario import Scenario
 
 if TYPE_CHECKING:
-    from tcpf_gcs.fleetclock.participant import TickParticipant
+    from tcpf_core.transport.fleetclock.participant import TickParticipant
 
 __all__ = ["AgentHost", "LoopStats", "coord_receive_patterns"]
 
@@ -170,8 +171,8 @@ class AgentHost:
         the ledger counts them, in a fixed order); then every agent ticks once — the same
         :meth:`Agent.tick` as on the wall clock.
         """
-        from tcpf_gcs.fleetclock.participant import UdpSource
-        from tcpf_gcs.fleetclock.protocol import PhaseKind
+        from tcpf_core.transport.fleetclock.participant import UdpSource
+        from tcpf_core.transport.fleetclock.protocol import PhaseKind
 
         agents = list(self.agents.values())
         links = [a.link for a in agents]
@@ -225,7 +226,8 @@ class AgentHost:
 
         Each summary also gets the drop counters of what the agent received: ``mavlink``, its
         link's :class:`~tcpf_gcs.agent.mavlink_link.MavlinkCounters`, and ``transport``, the
-        :class:`~tcpf_gcs.zenoh_transport.TransportCounters` of the process's session (shared
+        :class:`~tcpf_core.transport.zenoh_transport.TransportCounters` of the process's session
+        (shared
         by co-hosted agents), when the link and the transport keep them.
         """
         counters = getattr(self.transport, "counters", None)

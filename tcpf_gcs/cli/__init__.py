@@ -12,7 +12,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from tcpf_gcs.config import ConfigError
+from tcpf_core.config import ConfigError
 
 __all__ = ["main"]
 

@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 
+from tcpf_core.ports import PortInUseError
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     add_fleet_options,
@@ -32,7 +33,6 @@ from tcpf_gcs.cli.gcs_common import (
     wait_for_fleet,
 )
 from tcpf_gcs.gcs.bridge import BridgeCounters, GroundStationUrl, MavlinkBridge
-from tcpf_gcs.ports import PortInUseError
 
 __all__ = ["register"]
 

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
+from tcpf_core.clock import SystemClock, WaitClock
+from tcpf_core.transport.wire import AgentPhase, Command, LandedState, Reply, ReplyStatus, Telemetry
 from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     add_fleet_options,
@@ -38,10 +40,8 @@ from tcpf_gcs.cli.gcs_common import (
     resolve_target,
     select_vehicles,
 )
-from tcpf_gcs.clock import SystemClock, WaitClock
 from tcpf_gcs.gcs.fleet_status import build_rows, coordination_error_s
 from tcpf_gcs.gcs.fleet_view import FleetView
-from tcpf_gcs.wire import AgentPhase, Command, LandedState, Reply, ReplyStatus, Telemetry
 
 __all__ = ["CommandSpec", "mission_time_now", "register", "wait_done"]
 

@@ -26,12 +26,12 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from tcpf_core.config import ConfigError
+from tcpf_core.ports import PortPlan
+from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.transport.wire import Reply, ReplyStatus, check_fleet_name
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL
-from tcpf_gcs.config import ConfigError
 from tcpf_gcs.gcs.fleet_status import VehicleRow
-from tcpf_gcs.ports import PortPlan
-from tcpf_gcs.scenario import Scenario, load_scenario
-from tcpf_gcs.wire import Reply, ReplyStatus, check_fleet_name
 
 __all__ = [
     "BadInput",
@@ -138,7 +138,7 @@ class FleetTarget:
     fleet: str
     scenario: Scenario | None
     settings: Any
-    """A :class:`~tcpf_gcs.zenoh_transport.ZenohSettings`."""
+    """A :class:`~tcpf_core.transport.zenoh_transport.ZenohSettings`."""
     where: str
     """Human-readable description of the endpoint, for errors."""
 
@@ -153,7 +153,7 @@ def resolve_target(args: argparse.Namespace, scenario: Scenario | None = None) -
     ConfigError
         An invalid scenario or Zenoh file (exit status 2 by ``tcpf-gcs``).
     """
-    from tcpf_gcs.zenoh_transport import ZenohSettings
+    from tcpf_core.transport.zenoh_transport import ZenohSettings
 
     path = getattr(args, "scenario", None)
     if scenario is None and path:
@@ -187,14 +187,14 @@ def resolve_target(args: argparse.Namespace, scenario: Scenario | None = None) -
 
 
 def open_session(target: FleetTarget, receive: tuple[str, ...] = ()) -> Any:
-    """A client :class:`~tcpf_gcs.zenoh_transport.FleetSession` of the fleet's router.
+    """A client :class:`~tcpf_core.transport.zenoh_transport.FleetSession` of the fleet's router.
 
     Raises
     ------
     FleetUnreachable
         If the router cannot be reached (the message says where it was looked for).
     """
-    from tcpf_gcs.zenoh_transport import FleetSession, TransportError
+    from tcpf_core.transport.zenoh_transport import FleetSession, TransportError
 
     try:
         return FleetSession(target.fleet, target.settings, receive=receive)
@@ -206,21 +206,21 @@ def open_session(target: FleetTarget, receive: tuple[str, ...] = ()) -> Any:
 
 
 def fleet_clock(session: Any, *, participate: bool = False) -> Any:
-    """The clock the fleet runs on, as a :class:`~tcpf_gcs.clock.WaitClock`: the wall clock
+    """The clock the fleet runs on, as a :class:`~tcpf_core.clock.WaitClock`: the wall clock
     (no fleet clock answers), or on a ``--clock sim`` fleet its fleet time — a participant of
     the clock with ``participate`` (``mission run``: the fleet advances only as fast as this
     command follows it), else an observer (``status``, ``monitor``, ``start``, ``pace``).
     A participant must be closed (``close()``) when done; the other clocks have no ``close``.
     """
-    from tcpf_gcs.clock import SystemClock
-    from tcpf_gcs.fleetclock.participant import (
+    from tcpf_core.clock import SystemClock
+    from tcpf_core.transport.fleetclock.participant import (
         FleetTime,
         ParticipantClock,
         TickClock,
         TickParticipant,
         query_clock,
     )
-    from tcpf_gcs.fleetclock.protocol import ParticipantId
+    from tcpf_core.transport.fleetclock.protocol import ParticipantId
 
     info = query_clock(session, 1.0)
     if info is None:

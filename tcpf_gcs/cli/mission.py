@@ -1,7 +1,7 @@
 """``tcpf-gcs mission run SCENARIO``: arm → takeoff → prepare → start → arrival → land.
 
 Before anything flies, the scenario's link schedule is checked against Assumption 3 for the
-(T, δ) its ``[network]`` claims (:func:`~tcpf_gcs.theory.assumption3.check_assumption3`,
+(T, δ) its ``[network]`` claims (:func:`~tcpf_core.theory.assumption3.check_assumption3`,
 exact): a schedule that violates it is refused with the counterexample (a window with no
 δ-spanning tree, and the vehicles its best root cannot reach), exit status 1, unless
 ``--force``; a forced mission is flown with a standing warning.
@@ -25,6 +25,9 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.theory.assumption3 import Assumption3Result, check_assumption3
+from tcpf_core.transport.wire import Command, EventLevel
 from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     BadInput,
@@ -40,9 +43,6 @@ from tcpf_gcs.gcs.fleet_status import FleetWatch, WatchSettings, build_rows
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionError, MissionOutcome, fleet_command, run_mission
 from tcpf_gcs.gcs.pacing import OnTimePacer
-from tcpf_gcs.scenario import Scenario, load_scenario
-from tcpf_gcs.theory.assumption3 import Assumption3Result, check_assumption3
-from tcpf_gcs.wire import Command, EventLevel
 
 __all__ = ["assumption3_verdict", "register"]
 

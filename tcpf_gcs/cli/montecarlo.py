@@ -22,6 +22,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
 from tcpf_gcs.montecarlo import (
     CampaignConfig,
@@ -32,7 +33,6 @@ from tcpf_gcs.montecarlo import (
     summarize,
     write_campaign,
 )
-from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["register"]
 

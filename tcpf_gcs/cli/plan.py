@@ -1,9 +1,9 @@
 """``tcpf-gcs plan SPEC.toml -o SCENARIO.toml``: plan, certify and write trajectories.
 
-Reads a planner spec (:mod:`tcpf_gcs.trajectories.spec`), checks it against the scenario
+Reads a planner spec (:mod:`tcpf_core.trajectories.spec`), checks it against the scenario
 (same vehicles, same ``t_f``), plans certified Bézier trajectories
-(:func:`tcpf_gcs.trajectories.planner.plan`), writes them into the scenario's generated block
-(:mod:`tcpf_gcs.trajectories.scenario_block`; the rest of the file is kept byte for byte),
+(:func:`tcpf_core.trajectories.planner.plan`), writes them into the scenario's generated block
+(:mod:`tcpf_core.trajectories.scenario_block`; the rest of the file is kept byte for byte),
 reloads the scenario to verify it, and prints a summary. Exit status: 0 planned and written,
 1 infeasible (the message names the constraint, the vehicles and the numbers), 2 bad input.
 """
@@ -19,12 +19,12 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from tcpf_core.config import ConfigError
+from tcpf_core.scenario import Scenario, load_scenario, loads_scenario
+from tcpf_core.trajectories.planner import InfeasiblePlanError, Plan, plan
+from tcpf_core.trajectories.scenario_block import BlockError, render_block, replace_block
+from tcpf_core.trajectories.spec import PlanSpec, load_spec
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.scenario import Scenario, load_scenario, loads_scenario
-from tcpf_gcs.trajectories.planner import InfeasiblePlanError, Plan, plan
-from tcpf_gcs.trajectories.scenario_block import BlockError, render_block, replace_block
-from tcpf_gcs.trajectories.spec import PlanSpec, load_spec
 
 __all__ = ["check_against_scenario", "print_summary", "register", "write_plan"]
 
@@ -183,7 +183,7 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {len(result.vehicles)} [[trajectories]] into {scenario_path}", file=sys.stdout)
     if args.plot is not None:
         try:
-            from tcpf_gcs.trajectories.plots import plot_separation, plot_trajectories_3d
+            from tcpf_core.trajectories.plots import plot_separation, plot_trajectories_3d
 
             args.plot.mkdir(parents=True, exist_ok=True)
             trajs = result.trajectories()

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from tcpf_core.scenario import load_scenario, reference_markdown
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_OK
-from tcpf_gcs.scenario import load_scenario, reference_markdown
 
 __all__ = ["register"]
 

@@ -7,9 +7,9 @@ import math
 import time
 from pathlib import Path
 
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["register"]
 

@@ -14,11 +14,11 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.theory.assumption3 import Assumption3Result, check_assumption3, max_delta, min_window
+from tcpf_core.theory.bounds import TheoremBounds, max_laplacian_norm, theorem_bounds
+from tcpf_core.theory.rates import ConsensusWeights, ExactRate, consensus_weights, exact_rate
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
-from tcpf_gcs.scenario import Scenario, load_scenario
-from tcpf_gcs.theory.assumption3 import Assumption3Result, check_assumption3, max_delta, min_window
-from tcpf_gcs.theory.bounds import TheoremBounds, max_laplacian_norm, theorem_bounds
-from tcpf_gcs.theory.rates import ConsensusWeights, ExactRate, consensus_weights, exact_rate
 
 __all__ = ["TopologyReport", "register", "topology_report"]
 

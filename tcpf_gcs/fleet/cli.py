@@ -30,11 +30,11 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from tcpf_gcs.config import ConfigError
+from tcpf_core.config import ConfigError
+from tcpf_core.ports import PortInUseError
+from tcpf_core.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.fleet.launcher import ROUTER, FleetError, FleetLauncher, FleetOptions
-from tcpf_gcs.ports import PortInUseError
-from tcpf_gcs.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
-from tcpf_gcs.scenario import load_scenario
 
 __all__ = ["main"]
 
@@ -285,7 +285,7 @@ def _down(args: argparse.Namespace) -> int:
 
 
 def _router(args: argparse.Namespace) -> int:
-    from tcpf_gcs.zenoh_transport import TransportError, ZenohRouter, ZenohSettings
+    from tcpf_core.transport.zenoh_transport import TransportError, ZenohRouter, ZenohSettings
 
     try:
         if args.zenoh_credentials_file is not None and not args.zenoh_credentials_file.is_file():
@@ -325,7 +325,7 @@ def _router(args: argparse.Namespace) -> int:
 
 def _clock_settings(args: argparse.Namespace) -> tuple[int, list[object]]:
     """(step ns, expected participants) of ``--clock-*`` (ValueError naming the option)."""
-    from tcpf_gcs.fleetclock.protocol import ParticipantId
+    from tcpf_core.transport.fleetclock.protocol import ParticipantId
 
     expect: list[object] = []
     for text in args.clock_expect:
@@ -348,8 +348,8 @@ def _router_with_clock(
 ) -> int:
     """The router whose own session is the fleet clock's authority: a phase and its
     acknowledgements cross one router hop, not two (half the clock's latency)."""
-    from tcpf_gcs.fleetclock.authority import ClockAuthority, ClockStopped
-    from tcpf_gcs.zenoh_transport import FleetSession, TransportError
+    from tcpf_core.transport.fleetclock.authority import ClockAuthority, ClockStopped
+    from tcpf_core.transport.zenoh_transport import FleetSession, TransportError
 
     step_ns, expect = clock
     try:

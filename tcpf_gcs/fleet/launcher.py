@@ -2,7 +2,7 @@
 
 :class:`FleetLauncher` brings a scenario's fleet up on one host:
 
-1. ports come from one :class:`~tcpf_gcs.ports.PortPlan` and are checked free first (a taken
+1. ports come from one :class:`~tcpf_core.ports.PortPlan` and are checked free first (a taken
    port is a clear error naming it);
 2. a ``tcpf-fleet router`` child hosts the fleet's embedded Zenoh router (loopback only,
    multicast off) — the rendezvous every agent, every ``tcpf-gcs`` and the launcher itself
@@ -20,7 +20,7 @@
    optionally restarted) and tears everything down, in order, leaving no process and no port.
 
 With ``rt_priority`` the agents, the simulators and the router run under ``SCHED_FIFO``
-(:mod:`tcpf_gcs.realtime`; the launcher itself does not).
+(:mod:`tcpf_core.realtime`; the launcher itself does not).
 
 The run directory receives the scenario copy, ``run.json``, every child's log
 (``processes/*.log``) and the agents' flight logs (``vehicles/<id>/``).
@@ -40,11 +40,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tcpf_gcs.clock import Clock, SystemClock
+from tcpf_core.clock import Clock, SystemClock
+from tcpf_core.ports import PortPlan, check_free
+from tcpf_core.realtime import RealtimeError, check_priority
+from tcpf_core.scenario import Scenario, load_scenario
 from tcpf_gcs.fleet.supervisor import ChildExit, ManagedProcess, Supervisor
-from tcpf_gcs.ports import PortPlan, check_free
-from tcpf_gcs.realtime import RealtimeError, check_priority
-from tcpf_gcs.scenario import Scenario, load_scenario
 
 __all__ = ["FleetError", "FleetLauncher", "FleetOptions", "VehicleHealth"]
 
@@ -99,7 +99,7 @@ class FleetOptions:
 
     clock: str = "wall"
     """``wall``: real time; ``sim``: the fleet clock (hosted by the router child) paces
-    simulators and agents tick by tick (:mod:`tcpf_gcs.fleetclock`)."""
+    simulators and agents tick by tick (:mod:`tcpf_core.transport.fleetclock`)."""
     speed: float | None = None
     """On ``clock = "sim"``: fleet seconds per wall second at most (None: as fast as the
     participants' acknowledgements allow)."""
@@ -201,8 +201,8 @@ class FleetLauncher:
 
     def _start_router(self) -> None:
         """The router child, then the launcher's own client session (health, GCS commands)."""
-        from tcpf_gcs.wire import Telemetry
-        from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+        from tcpf_core.transport.wire import Telemetry
+        from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 
         o = self.options
         port = self.plan.zenoh(0)
@@ -293,7 +293,7 @@ class FleetLauncher:
 
     def _clock_participants(self) -> list[str]:
         """``role/name`` of every participant of the fleet clock the launcher starts."""
-        from tcpf_gcs.fleetclock.protocol import participant_name
+        from tcpf_core.transport.fleetclock.protocol import participant_name
 
         return [
             f"{role}/{participant_name(role, g)}"

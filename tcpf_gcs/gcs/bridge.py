@@ -3,7 +3,7 @@
 ``tcpf-gcs bridge --mavlink udpout:127.0.0.1:14550`` lets QGroundControl, MAVProxy or a
 pymavlink script on the ground station see every vehicle of the fleet without a radio to each:
 
-* **downlink** — every :class:`~tcpf_gcs.wire.MavlinkFrame` the agents publish on
+* **downlink** — every :class:`~tcpf_core.transport.wire.MavlinkFrame` the agents publish on
   ``tcpf/<fleet>/<id>/mavlink/down`` (:mod:`tcpf_gcs.agent.mavlink_relay`) is sent, unchanged,
   to the ground station (each vehicle keeps its own system id, so QGroundControl shows one
   vehicle per id);
@@ -41,9 +41,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from tcpf_core.ports import PortInUseError
+from tcpf_core.transport.wire import MAX_MAVLINK_BYTES, Direction, MavlinkFrame
 from tcpf_gcs.gcs.mavlink_frames import heartbeat_frame, pack_frames, route_datagram
-from tcpf_gcs.ports import PortInUseError
-from tcpf_gcs.wire import MAX_MAVLINK_BYTES, Direction, MavlinkFrame
 
 __all__ = ["BridgeCounters", "GroundStationUrl", "MavlinkBridge"]
 

@@ -25,8 +25,8 @@ from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from tcpf_core.transport.wire import AgentPhase, LandedState, LinkState
 from tcpf_gcs.gcs.fleet_view import VehicleSnapshot
-from tcpf_gcs.wire import AgentPhase, LandedState, LinkState
 
 __all__ = [
     "FleetWarning",

@@ -1,9 +1,11 @@
 """What a ground station knows of the fleet: the latest telemetry and the events, by vehicle.
 
-A :class:`FleetView` registers on a :class:`~tcpf_gcs.zenoh_transport.FleetSession` (or any
+A :class:`FleetView` registers on a :class:`~tcpf_core.transport.zenoh_transport.FleetSession` (or
+any
 transport with the same ``on``/``alive`` methods) and keeps, per vehicle, the newest
-:class:`~tcpf_gcs.wire.Telemetry` with its receive time, and every
-:class:`~tcpf_gcs.wire.Event` (optionally appended to a CSV file). Handlers run on transport
+:class:`~tcpf_core.transport.wire.Telemetry` with its receive time, and every
+:class:`~tcpf_core.transport.wire.Event` (optionally appended to a CSV file). Handlers run on
+transport
 threads; readers take a consistent snapshot under a lock.
 """
 
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from tcpf_gcs.wire import Event, Telemetry
+from tcpf_core.transport.wire import Event, Telemetry
 
 __all__ = ["EventRecord", "FleetView", "VehicleSnapshot"]
 

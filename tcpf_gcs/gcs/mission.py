@@ -13,11 +13,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from tcpf_gcs.clock import SystemClock, WaitClock
+from tcpf_core.clock import SystemClock, WaitClock
+from tcpf_core.scenario import Scenario
+from tcpf_core.transport.wire import (
+    AgentPhase,
+    Command,
+    EventLevel,
+    LandedState,
+    Reply,
+    ReplyStatus,
+)
 from tcpf_gcs.gcs.fleet_view import FleetView, VehicleSnapshot
 from tcpf_gcs.gcs.pacing import GammaSample, OnTimePacer
-from tcpf_gcs.scenario import Scenario
-from tcpf_gcs.wire import AgentPhase, Command, EventLevel, LandedState, Reply, ReplyStatus
 
 __all__ = ["MissionError", "MissionOutcome", "fleet_command", "run_mission", "start_points_enu"]
 

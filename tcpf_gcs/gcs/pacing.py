@@ -10,7 +10,7 @@ planned arrival instant adjusts γ̇_d during the flight (beyond the paper): eve
 
 clipped to ``[min_rate, max_rate]``, where γ̄(t_a) is the fleet's mean γ carried to t_a by each
 vehicle's γ̇. Each change replaces the rest of the pace profile (PACE semantics:
-:meth:`~tcpf_gcs.coordination.PaceProfile.with_change`), so the scenario's later pace steps no
+:meth:`~tcpf_core.coordination.PaceProfile.with_change`), so the scenario's later pace steps no
 longer apply. Within ``min_horizon_s`` of t_f the pace is left alone (the law's gain
 1/(t_f − t) grows without bound there).
 

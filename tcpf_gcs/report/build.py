@@ -23,7 +23,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tcpf_gcs.config import ConfigError
+from tcpf_core.config import ConfigError
+from tcpf_core.trajectories.spec import load_spec
 from tcpf_gcs.report.compare import (
     Comparison,
     compare,
@@ -36,7 +37,6 @@ from tcpf_gcs.report.rundir import RunData, RunDirError, load_run
 from tcpf_gcs.report.series import FleetSeries, NoCommonTimeError, align
 from tcpf_gcs.report.summary import RunSummary, summarize
 from tcpf_gcs.report.writers import summary_text, summary_to_json, write_json, write_text
-from tcpf_gcs.trajectories.spec import load_spec
 
 __all__ = [
     "Analysis",

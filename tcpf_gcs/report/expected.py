@@ -1,14 +1,14 @@
 """What the scenario promises before anything flies: the theory and the plan.
 
 * the **exact rate** of ‖ξ_TC‖ for the scenario's schedule and gains
-  (:func:`tcpf_gcs.theory.rates.exact_rate`; ᾱ = 0, constant γ̇_d);
+  (:func:`tcpf_core.theory.rates.exact_rate`; ᾱ = 0, constant γ̇_d);
 * the paper's **guaranteed rate** λ_TC = λ/(6nk²) for the claimed (T, δ)
-  (:func:`tcpf_gcs.theory.bounds.theorem_bounds`);
+  (:func:`tcpf_core.theory.bounds.theorem_bounds`);
 * whether **Assumption 3** holds for the claimed (T, δ)
-  (:func:`tcpf_gcs.theory.assumption3.check_assumption3`), so a run forced onto a schedule that
+  (:func:`tcpf_core.theory.assumption3.check_assumption3`), so a run forced onto a schedule that
   violates it says so;
 * the **planned minimum separation**, certified by Bernstein bounds
-  (:func:`tcpf_gcs.trajectories.separation.certify_fleet_separation`), and d_safe when known.
+  (:func:`tcpf_core.trajectories.separation.certify_fleet_separation`), and d_safe when known.
 
 Everything here is a pure function of the scenario (and of d_safe, which scenario files do not
 carry: the caller finds it, e.g. in the planner spec).
@@ -19,11 +19,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from tcpf_gcs.scenario import Scenario
-from tcpf_gcs.theory.assumption3 import check_assumption3
-from tcpf_gcs.theory.bounds import theorem_bounds
-from tcpf_gcs.theory.rates import exact_rate
-from tcpf_gcs.trajectories import FleetTrajectories, certify_fleet_separation
+from tcpf_core.scenario import Scenario
+from tcpf_core.theory.assumption3 import check_assumption3
+from tcpf_core.theory.bounds import theorem_bounds
+from tcpf_core.theory.rates import exact_rate
+from tcpf_core.trajectories import FleetTrajectories, certify_fleet_separation
 
 __all__ = ["Assumption3Verdict", "PlannedSeparation", "ScenarioExpectations", "expectations"]
 

@@ -15,11 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from tcpf_core.topology import Digraph, Schedule
+from tcpf_core.trajectories import FleetTrajectories
 from tcpf_gcs.report.rundir import RunData
 from tcpf_gcs.report.series import FleetSeries, mission_rows
 from tcpf_gcs.report.summary import RunSummary
-from tcpf_gcs.topology import Digraph, Schedule
-from tcpf_gcs.trajectories import FleetTrajectories
 
 __all__ = [
     "FIGURE_NAMES",

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.scenario import Scenario, loads_scenario
+from tcpf_core.config import ConfigError
+from tcpf_core.scenario import Scenario, loads_scenario
 
 __all__ = [
     "FLIGHT_COLUMNS",

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from tcpf_gcs.coordination import q_matrix
+from tcpf_core.coordination import q_matrix
 from tcpf_gcs.report.rundir import VehicleLog
 
 __all__ = ["COORDINATING_PHASES", "FleetSeries", "NoCommonTimeError", "align", "mission_rows"]

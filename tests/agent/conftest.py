@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 import pytest
 from sim_process import SimProcess, random_plan, sim_factory
 
-from tcpf_gcs.ports import PortPlan
+from tcpf_core.ports import PortPlan
 
 
 @pytest.fixture

@@ -7,9 +7,9 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from tcpf_core.coordination import PaceProfile, integrate_fleet
+from tcpf_core.scenario import load_scenario
 from tcpf_gcs.agent.coordinator import Coordinator, LinkEmulator, LinkSettings
-from tcpf_gcs.coordination import PaceProfile, integrate_fleet
-from tcpf_gcs.scenario import load_scenario
 
 PAPER = load_scenario("scenarios/paper_5quad.toml")
 
@@ -20,7 +20,8 @@ def _offer_all(em: LinkEmulator, t: float, senders=(1, 2, 3, 4, 5)) -> None:
 
 
 def test_schedule_decides_on_receive() -> None:
-    """Vehicle 3 hears 5 only in D1, 2 only in D2 (the paper's schedule); everything else is dropped."""
+    """Vehicle 3 hears 5 only in D1, 2 only in D2 (the paper's schedule); everything else is
+    dropped."""
     em = LinkEmulator(3, PAPER.schedule)
     assert set(em.stats) == {2, 5}  # in-neighbours over the whole schedule
     heard: dict[int, int] = {2: 0, 5: 0}

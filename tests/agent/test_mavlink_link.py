@@ -29,6 +29,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles.vehicle import PX4_SITL_HOME, SimVehicle
+from tcpf_core.clock import SimClock, SystemClock
+from tcpf_core.frames import FrameMap
+from tcpf_core.ports import PortInUseError, PortPlan
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
 from tcpf_gcs.agent.link import CommandResult, Flavour, VehicleCommand
 from tcpf_gcs.agent.mavlink_link import (
     LinkUrl,
@@ -44,10 +48,6 @@ from tcpf_gcs.agent.mavlink_link import (
     parse_signing_key,
     px4_custom_mode,
 )
-from tcpf_gcs.clock import SimClock, SystemClock
-from tcpf_gcs.frames import FrameMap
-from tcpf_gcs.ports import PortInUseError, PortPlan
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
 
 SPEEDUP = "2"
 NAN = math.nan
@@ -192,7 +192,7 @@ def test_px4_mode_names_follow_px4_custom_mode() -> None:
 
 def test_mode_names_are_the_direct_links() -> None:
     from sim_vehicles.px4 import FlightMode
-    from tcpf_gcs.agent.direct_link import DirectLink
+    from tcpf_gcs.lockstep.direct_link import DirectLink
 
     vehicle = SimVehicle(1)
     link = DirectLink(vehicle)

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from tcpf_core.scenario import load_scenario
+from tcpf_core.transport.wire import Command, Pace
 from tcpf_gcs.agent.agent import Agent, Phase
 from tcpf_gcs.lockstep import LockstepHarness
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.wire import Command, Pace
 
 PAPER = load_scenario(Path("scenarios/paper_5quad.toml"))
 VICTIM = 2

@@ -9,6 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tcpf_core.scenario import load_scenario
+from tcpf_core.setpoints import PositionMask
 from tcpf_gcs.agent.pathfollow import (
     PathFollowingGains,
     Reference,
@@ -16,8 +18,6 @@ from tcpf_gcs.agent.pathfollow import (
     rates_setpoint,
     reference_from_trajectory,
 )
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.setpoints import PositionMask
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 
@@ -25,7 +25,7 @@ LEVEL = (1.0, 0.0, 0.0, 0.0)
 def test_feed_forward_is_the_chain_rule() -> None:
     """v_d = ṗ_d γ̇ and a_d = p̈_d γ̇² + ṗ_d γ̈, checked by differentiating p_d(γ(t))."""
     sc = load_scenario("scenarios/paper_5quad.toml")
-    from tcpf_gcs.trajectories import Trajectory
+    from tcpf_core.trajectories import Trajectory
 
     traj = Trajectory.from_config(sc.trajectory(2), sc.mission.t_f_s)
 

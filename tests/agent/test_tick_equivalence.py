@@ -38,6 +38,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tcpf_core.coordination import Gains, PaceProfile, alpha_bar, alpha_bar_vec3
+from tcpf_core.scenario import load_scenario
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.topology import Schedule
+from tcpf_core.trajectories.trajectory import Trajectory
+from tcpf_core.transport.wire import Command
 from tcpf_gcs.agent import flightlog, pathfollow
 from tcpf_gcs.agent.agent import Agent, Phase
 from tcpf_gcs.agent.coordinator import (
@@ -47,16 +53,10 @@ from tcpf_gcs.agent.coordinator import (
     NeighbourSample,
     ScheduleTable,
 )
-from tcpf_gcs.agent.direct_link import DirectLink
 from tcpf_gcs.agent.flightlog import FlightLog
 from tcpf_gcs.agent.link import VehicleState
-from tcpf_gcs.coordination import Gains, PaceProfile, alpha_bar, alpha_bar_vec3
 from tcpf_gcs.lockstep import LockstepHarness, run_lockstep
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
-from tcpf_gcs.topology import Schedule
-from tcpf_gcs.trajectories.trajectory import Trajectory
-from tcpf_gcs.wire import Command
+from tcpf_gcs.lockstep.direct_link import DirectLink
 
 PAPER = load_scenario("scenarios/paper_5quad.toml")
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from fleet_helpers import DROP_SYS_NICE, assert_all_down, launch
 
-from tcpf_gcs.ports import PortInUseError
+from tcpf_core.ports import PortInUseError
 
 PAPER = Path("scenarios/paper_5quad.toml")
 
@@ -123,7 +123,7 @@ def test_cli_up_and_down_leave_no_process_and_no_port(tmp_path: Path) -> None:
         assert up.wait(30) == 0
         assert not any(_alive(pid) for pid in children.values())
         probe_instances = [v - 1 for v in probe.scenario.vehicle_ids]
-        from tcpf_gcs.ports import check_free
+        from tcpf_core.ports import check_free
 
         check_free(probe.plan.udp_ports(probe_instances), [(probe.plan.zenoh(0), "zenoh")])
         assert not (state_dir / "paper.json").exists()
@@ -137,8 +137,8 @@ def test_rt_priority_runs_agents_simulators_and_router_under_fifo(tmp_path: Path
     """``rt_priority``: every agent's loop and Zenoh threads and the router process at it, the
     simulators 10 below, the launcher itself time-shared; on a machine that refuses real-time
     priorities, a FleetError naming the router's refusal and nothing left running."""
+    from tcpf_core.realtime import thread_policies
     from tcpf_gcs.fleet.launcher import ROUTER, FleetError
-    from tcpf_gcs.realtime import thread_policies
 
     L = launch(PAPER, tmp_path / "run", rt_priority=30, cohost_sims=True)
     try:

@@ -16,9 +16,14 @@ import pytest
 from fleet_helpers import wait_until
 from proc_sockets import tcp_listening
 
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.wire import Coord
-from tcpf_gcs.zenoh_transport import FleetSession, Received, TransportError, ZenohSettings
+from tcpf_core.ports import find_free_plan
+from tcpf_core.transport.wire import Coord
+from tcpf_core.transport.zenoh_transport import (
+    FleetSession,
+    Received,
+    TransportError,
+    ZenohSettings,
+)
 
 FLEET = "rtest"
 

@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from tcpf_gcs.fleetclock.authority import ClockAuthority, ClockStopped
-from tcpf_gcs.fleetclock.participant import (
+from tcpf_core.ports import find_free_plan
+from tcpf_core.transport.fleetclock.authority import ClockAuthority, ClockStopped
+from tcpf_core.transport.fleetclock.participant import (
     ClockStall,
     FleetTime,
     ParticipantClock,
@@ -25,9 +26,8 @@ from tcpf_gcs.fleetclock.participant import (
     UdpSource,
     query_clock,
 )
-from tcpf_gcs.fleetclock.protocol import ParticipantId, Phase, PhaseKind
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+from tcpf_core.transport.fleetclock.protocol import ParticipantId, Phase, PhaseKind
+from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 
 FLEET = "fclock"
 STEP_NS = 10_000_000

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tcpf_gcs.fleetclock.protocol import (
+from tcpf_core.transport.fleetclock.protocol import (
     PHASES_OF_ROLE,
     STRIDE_OF_ROLE,
     Ack,

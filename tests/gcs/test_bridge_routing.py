@@ -17,11 +17,11 @@ os.environ["MAVLINK20"] = "1"
 import pytest
 from pymavlink.dialects.v20 import common as mav2
 
+from tcpf_core.ports import find_free_plan
+from tcpf_core.transport.wire import MAX_MAVLINK_BYTES, Direction, MavlinkFrame
+from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 from tcpf_gcs.agent.mavlink_relay import MavlinkRelay, RelayedLink, relay_receive_patterns
 from tcpf_gcs.gcs.bridge import GroundStationUrl, MavlinkBridge
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.wire import MAX_MAVLINK_BYTES, Direction, MavlinkFrame
-from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
 
 FLEET = "bridgetest"
 

@@ -24,9 +24,9 @@ import pytest
 from mav_client import drain_mavlink
 from pymavlink import mavutil
 
+from tcpf_core.ports import find_free_plan
 from tcpf_gcs.cli import main
 from tcpf_gcs.fleet.launcher import FleetLauncher
-from tcpf_gcs.ports import find_free_plan
 
 pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 

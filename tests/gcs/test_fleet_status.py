@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from tcpf_core.transport.wire import AgentPhase, LandedState, LinkCounters, LinkState, Telemetry
 from tcpf_gcs.cli.gcs_common import console_for, fleet_table
 from tcpf_gcs.cli.monitor import monitor_frame, monitor_json
 from tcpf_gcs.gcs.fleet_status import (
@@ -18,7 +19,6 @@ from tcpf_gcs.gcs.fleet_status import (
     px4_mode_name,
 )
 from tcpf_gcs.gcs.fleet_view import EventRecord, VehicleSnapshot
-from tcpf_gcs.wire import AgentPhase, LandedState, LinkCounters, LinkState, Telemetry
 
 OFFBOARD = 6 << 16
 LOITER = 4 << 16 | 3 << 24
@@ -137,8 +137,8 @@ def test_a_nominal_paper_flight_raises_no_coordination_warning(tmp_path) -> None
     # GCS's 5 Hz: the start-up transient is no warning.
     import numpy as np
 
+    from tcpf_core.scenario import load_scenario
     from tcpf_gcs.lockstep import run_lockstep
-    from tcpf_gcs.scenario import load_scenario
 
     scenario = load_scenario("scenarios/paper_5quad.toml")
     run_lockstep(scenario, tmp_path)

@@ -9,9 +9,9 @@ from typing import Any
 
 import pytest
 
+from tcpf_core.ports import find_free_plan
 from tcpf_gcs.cli import main
 from tcpf_gcs.fleet.launcher import FleetLauncher
-from tcpf_gcs.ports import find_free_plan
 
 pytestmark = pytest.mark.wallclock
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from tcpf_core.scenario import load_scenario
+from tcpf_core.transport.wire import Command
 from tcpf_gcs.agent.agent import Phase
 from tcpf_gcs.gcs.pacing import (
     GammaSample,
@@ -16,8 +18,6 @@ from tcpf_gcs.gcs.pacing import (
     on_time_rate,
 )
 from tcpf_gcs.lockstep import LockstepHarness
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.wire import Command
 
 
 def test_rate_takes_gamma_to_t_f_at_t_f() -> None:

@@ -50,14 +50,14 @@ from fleet_helpers import wait_until
 from netns import NamespacesUnavailable, VirtualNetwork
 from proc_sockets import TCP_ESTABLISHED, TCP_LISTEN, inet_sockets
 
+from tcpf_core.ports import find_free_plan
+from tcpf_core.scenario import load_scenario
+from tcpf_core.transport.wire import LinkState
+from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 from tcpf_gcs.fleet.launcher import AGENT_READY, SIM_READY
 from tcpf_gcs.fleet.supervisor import Supervisor
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import run_mission
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.wire import LinkState
-from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
 
 pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 

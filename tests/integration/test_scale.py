@@ -37,15 +37,15 @@ import pytest
 from fleet_helpers import assert_all_down, launch
 
 from sim_vehicles.parameters import default_param_specs
+from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.theory.assumption3 import check_assumption3, spanning_tree
+from tcpf_core.theory.rates import exact_rate
+from tcpf_core.topology import circulant_schedule
+from tcpf_core.trajectories.trajectory import Trajectory
 from tcpf_gcs.cli.gcs_common import fleet_clock
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import MissionError, run_mission
 from tcpf_gcs.lockstep import LockstepResult, run_lockstep
-from tcpf_gcs.scenario import Scenario, load_scenario
-from tcpf_gcs.theory.assumption3 import check_assumption3, spanning_tree
-from tcpf_gcs.theory.rates import exact_rate
-from tcpf_gcs.topology import circulant_schedule
-from tcpf_gcs.trajectories.trajectory import Trajectory
 
 pytestmark = pytest.mark.slow
 

@@ -52,14 +52,14 @@ from fleet_helpers import assert_all_down, launch, wait_until
 from proc_sockets import TCP_LISTEN, InetSocket, inet_sockets
 from pymavlink.dialects.v20 import common as mav2
 
+from tcpf_core.ports import VehiclePorts, check_free, find_free_plan
+from tcpf_core.transport.wire import AgentPhase, Command, Coord, ReplyStatus, Telemetry
+from tcpf_core.transport.zenoh_transport import FleetSession, TransportError, ZenohSettings
 from tcpf_gcs.agent.mavlink_link import decode_px4_mode
 from tcpf_gcs.fleet.launcher import FleetLauncher
 from tcpf_gcs.fleet.supervisor import Supervisor
 from tcpf_gcs.gcs.fleet_view import FleetView
 from tcpf_gcs.gcs.mission import run_mission
-from tcpf_gcs.ports import VehiclePorts, check_free, find_free_plan
-from tcpf_gcs.wire import AgentPhase, Command, Coord, ReplyStatus, Telemetry
-from tcpf_gcs.zenoh_transport import FleetSession, TransportError, ZenohSettings
 
 pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 

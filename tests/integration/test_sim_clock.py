@@ -19,9 +19,9 @@ from pathlib import Path
 import pytest
 from fleet_helpers import assert_all_down, launch, wait_until
 
+from tcpf_core.transport.fleetclock.participant import FleetTime
 from tcpf_gcs.cli.gcs_common import fleet_clock
 from tcpf_gcs.fleet.launcher import ROUTER, FleetLauncher
-from tcpf_gcs.fleetclock.participant import FleetTime
 
 pytestmark = pytest.mark.slow
 

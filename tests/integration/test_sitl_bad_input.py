@@ -40,10 +40,8 @@ import zenoh
 from fleet_helpers import assert_all_down, assert_replies_ok, launch, wait_until
 from pymavlink.dialects.v20 import common as mav2
 
-from tcpf_gcs.fleet.launcher import FleetLauncher
-from tcpf_gcs.gcs.fleet_view import FleetView
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.wire import (
+from tcpf_core.scenario import load_scenario
+from tcpf_core.transport.wire import (
     AgentPhase,
     Command,
     Coord,
@@ -59,7 +57,9 @@ from tcpf_gcs.wire import (
     encode,
     fleet_tag,
 )
-from tcpf_gcs.zenoh_transport import ZenohSettings
+from tcpf_core.transport.zenoh_transport import ZenohSettings
+from tcpf_gcs.fleet.launcher import FleetLauncher
+from tcpf_gcs.gcs.fleet_view import FleetView
 
 pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 

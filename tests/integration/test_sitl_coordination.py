@@ -20,8 +20,8 @@ import pytest
 from fleet_helpers import FleetHands, assert_all_down, launch, wait_until
 from px4_reference import PX4_OFFBOARD_MESSAGES
 
+from tcpf_core.transport.wire import AgentPhase, Command, LandedState
 from tcpf_gcs.gcs.fleet_view import FleetView
-from tcpf_gcs.wire import AgentPhase, Command, LandedState
 
 pytestmark = pytest.mark.slow
 

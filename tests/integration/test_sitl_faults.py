@@ -42,12 +42,12 @@ from typing import Any
 import pytest
 from fleet_helpers import assert_all_down, wait_until
 
+from tcpf_core.ports import find_free_plan
+from tcpf_core.scenario import load_scenario
+from tcpf_core.transport.wire import AgentPhase
 from tcpf_gcs.agent.mavlink_link import decode_px4_mode
 from tcpf_gcs.fleet.launcher import SIM_READY, FleetLauncher, FleetOptions
 from tcpf_gcs.gcs.fleet_view import FleetView
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.wire import AgentPhase
 
 pytestmark = [pytest.mark.slow, pytest.mark.wallclock]
 

@@ -20,9 +20,9 @@ from types import ModuleType
 
 import pytest
 
+from tcpf_core.scenario import Scenario, load_scenario
 from tcpf_gcs.lockstep import LockstepResult, run_lockstep
 from tcpf_gcs.report import Analysis, RunSummary, analyse
-from tcpf_gcs.scenario import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 

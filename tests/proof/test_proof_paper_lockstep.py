@@ -14,8 +14,8 @@ from types import ModuleType
 
 import numpy as np
 
-from tcpf_gcs.theory.bounds import theorem_bounds
-from tcpf_gcs.theory.rates import exact_rate
+from tcpf_core.theory.bounds import theorem_bounds
+from tcpf_core.theory.rates import exact_rate
 
 SPREAD_REQUIRED_S = 0.05
 """The issue's (and the paper's figure's) requirement on the arrival spread."""

@@ -32,10 +32,10 @@ import numpy as np
 import pytest
 from fleet_helpers import assert_all_down, launch
 
+from tcpf_core.ports import find_free_plan
+from tcpf_core.theory.assumption3 import check_assumption3, min_window
 from tcpf_gcs.cli import main
-from tcpf_gcs.ports import find_free_plan
 from tcpf_gcs.report import analyse
-from tcpf_gcs.theory.assumption3 import check_assumption3, min_window
 
 pytestmark = pytest.mark.wallclock
 

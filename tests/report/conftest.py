@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from tcpf_core.scenario import Scenario, load_scenario
 from tcpf_gcs.lockstep import run_lockstep
-from tcpf_gcs.scenario import Scenario, load_scenario
 
 PAPER_PATH = Path("scenarios/paper_5quad.toml")
 

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tcpf_core.scenario import loads_scenario
+from tcpf_core.trajectories import FleetTrajectories
 from tcpf_gcs.agent.flightlog import FlightLog, FlightRow
-from tcpf_gcs.scenario import loads_scenario
-from tcpf_gcs.trajectories import FleetTrajectories
 
 PAPER_PATH = Path("scenarios/paper_5quad.toml")
 

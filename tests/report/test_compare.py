@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from tcpf_core.scenario import Scenario, loads_scenario
 from tcpf_gcs.cli import main
 from tcpf_gcs.lockstep import run_lockstep
 from tcpf_gcs.report import analyse, compare
-from tcpf_gcs.scenario import Scenario, loads_scenario
 
 
 @pytest.fixture(scope="module")

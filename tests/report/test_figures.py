@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.topology import Schedule
 from tcpf_gcs.report import build_report
 from tcpf_gcs.report.figures import FIGURE_NAMES, distinct_graphs
-from tcpf_gcs.scenario import Scenario, load_scenario
-from tcpf_gcs.topology import Schedule
 
 
 def _png_size(path: Path) -> tuple[int, int]:

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tcpf_core.scenario import Scenario
 from tcpf_gcs.report import Report, build_report
-from tcpf_gcs.scenario import Scenario
 
 
 def _flight(run: Path, vid: int) -> np.ndarray:

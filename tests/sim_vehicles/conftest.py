@@ -2,7 +2,7 @@
 
 Every process is started with ``sys.executable -m sim_vehicles.cli``, waited for on its ready
 lines with a bound, and always stopped (SIGTERM, then SIGKILL) by the fixture that made it.
-Ports come from :func:`tcpf_gcs.ports.find_free_plan`. The pymavlink client of the tests is
+Ports come from :func:`tcpf_core.ports.find_free_plan`. The pymavlink client of the tests is
 ``tests/mav_client.py``; the processes are ``tests/sim_process.py``.
 """
 

@@ -8,13 +8,13 @@ import pytest
 
 from sim_vehicles.autopilot import SetpointResult, TakeoffState
 from sim_vehicles.parameters import ParamSetResult
-from sim_vehicles.params import QuadrotorParams, WindParams
 from sim_vehicles.px4 import FlightMode, LandedState, MavResult, custom_mode, decode_custom_mode
 from sim_vehicles.rotations import quat_from_euler, quat_to_euler
 from sim_vehicles.vehicle import PX4_SITL_HOME, SimVehicle, spawn_point_enu
-from tcpf_gcs.frames import Geodetic, LocalProjection
-from tcpf_gcs.scenario import loads_scenario
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.frames import Geodetic, LocalProjection
+from tcpf_core.scenario import loads_scenario
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.vehicle_model import QuadrotorParams, WindParams
 
 HOVER = (0.0, 0.0, -10.0)
 

@@ -13,9 +13,9 @@ from mav_client import MavClient, mavlink
 from sim_process import random_plan
 
 from sim_vehicles.vehicle import spawn_point_enu
-from tcpf_gcs.frames import LocalProjection
-from tcpf_gcs.ports import check_free
-from tcpf_gcs.scenario import load_scenario
+from tcpf_core.frames import LocalProjection
+from tcpf_core.ports import check_free
+from tcpf_core.scenario import load_scenario
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

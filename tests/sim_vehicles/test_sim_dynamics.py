@@ -21,8 +21,8 @@ from sim_vehicles.dynamics import (
     step,
     step_flat,
 )
-from sim_vehicles.params import QuadrotorParams
 from sim_vehicles.rotations import quat_from_euler, quat_normalize, rotate
+from tcpf_core.vehicle_model import QuadrotorParams
 
 DT = 1.0 / 400.0
 DRAGLESS = QuadrotorParams(linear_drag_n_s_m=(0.0, 0.0, 0.0), rotor_drag_coeff_s=0.0)

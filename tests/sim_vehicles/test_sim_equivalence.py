@@ -15,10 +15,10 @@ import math
 from sim_reference.vehicle import SimVehicle as ReferenceVehicle
 
 from sim_vehicles.dynamics import model_constants, step_flat
-from sim_vehicles.params import Gust, QuadrotorParams, TurbulenceParams, WindParams
 from sim_vehicles.px4 import FlightMode
 from sim_vehicles.vehicle import SimVehicle
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.vehicle_model import Gust, QuadrotorParams, TurbulenceParams, WindParams
 
 TOL = 1e-9
 

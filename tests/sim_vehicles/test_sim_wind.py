@@ -8,8 +8,8 @@ import random
 import numpy as np
 import pytest
 
-from sim_vehicles.params import Gust, TurbulenceParams, WindParams
 from sim_vehicles.wind import WindField, dryden_autocorrelation, dryden_filters, gust_enu_m_s
+from tcpf_core.vehicle_model import Gust, TurbulenceParams, WindParams
 
 TURB = TurbulenceParams(intensity_m_s=1.5, length_scale_m=5.0, reference_airspeed_m_s=5.0)
 

@@ -10,15 +10,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.theory.assumption3 import (
+from tcpf_core.scenario import load_scenario
+from tcpf_core.theory.assumption3 import (
     check_assumption3,
     max_delta,
     min_window,
     spanning_tree,
     window_margin,
 )
-from tcpf_gcs.topology import Schedule
+from tcpf_core.topology import Schedule
 
 PAPER = "scenarios/paper_5quad.toml"
 
@@ -256,7 +256,7 @@ def test_local_tree_repair_agrees_with_full_search(seed: int, monkeypatch) -> No
     intervals as a full spanning-tree search at every tested interval."""
     import random
 
-    from tcpf_gcs.theory import assumption3 as a3
+    from tcpf_core.theory import assumption3 as a3
 
     rng = random.Random(seed)
     n = rng.randint(20, 60)

@@ -12,15 +12,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.theory.bounds import (
+from tcpf_core.scenario import load_scenario
+from tcpf_core.theory.bounds import (
     gain_condition,
     laplacian_norm_counterexample,
     lemma1_bounds,
     max_laplacian_norm,
     theorem_bounds,
 )
-from tcpf_gcs.topology import laplacian
+from tcpf_core.topology import laplacian
 
 
 def _lambda_decimal(n: int, a: float, b: float, T: float, delta: float) -> Decimal:

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from tcpf_gcs.coordination import PaceProfile, integrate_fleet, xi_tc
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.theory.rates import (
+from tcpf_core.coordination import PaceProfile, integrate_fleet, xi_tc
+from tcpf_core.scenario import load_scenario
+from tcpf_core.theory.rates import (
     consensus_weights,
     error_dynamics_matrix,
     exact_rate,
     monodromy,
 )
-from tcpf_gcs.topology import Schedule, laplacian
+from tcpf_core.topology import Schedule, laplacian
 
 PAPER = "scenarios/paper_5quad.toml"
 
@@ -79,7 +79,8 @@ def test_consensus_value_matches_simulation() -> None:
     settled = run.gamma[-1] - run.t_s[-1]
     assert np.ptp(settled) < 1e-6
     assert settled.mean() == pytest.approx(w.settled_offset(g0, gd0, 1.0), abs=1e-6)
-    # On this digraph the weights are far from uniform (docs/theory.md § Findings): the mean would be wrong.
+    # On this digraph the weights are far from uniform (docs/theory.md § Findings): the mean would
+    # be wrong.
     assert abs(settled.mean() - (g0.mean() + (gd0 - 1).mean() / g.b)) > 0.01
 
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from tcpf_gcs.trajectories import bernstein
+from tcpf_core.trajectories import bernstein
 
 COEF = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)
 

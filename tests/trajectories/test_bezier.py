@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from tcpf_gcs.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.bezier import BezierCurve
 
 POINT = st.floats(-100.0, 100.0, allow_nan=False, allow_infinity=False)
 

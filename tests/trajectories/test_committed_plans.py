@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.topology import circulant_schedule
-from tcpf_gcs.trajectories import FleetTrajectories, certify_plan, load_spec, plan
-from tcpf_gcs.trajectories.scenario_block import BEGIN_MARKER, END_MARKER, render_block
+from tcpf_core.scenario import load_scenario
+from tcpf_core.topology import circulant_schedule
+from tcpf_core.trajectories import FleetTrajectories, certify_plan, load_spec, plan
+from tcpf_core.trajectories.scenario_block import BEGIN_MARKER, END_MARKER, render_block
 
 NAMES = ("paper_5quad", "scale_10", "scale_20")
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tcpf_gcs.scenario import TrajectoryConfig
-from tcpf_gcs.trajectories.bezier import BezierCurve
-from tcpf_gcs.trajectories.trajectory import FleetTrajectories, Trajectory
+from tcpf_core.scenario import TrajectoryConfig
+from tcpf_core.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.trajectory import FleetTrajectories, Trajectory
 
 T_F = 19.86
 

@@ -9,9 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tcpf_core.scenario import load_scenario
+from tcpf_core.trajectories.scenario_block import (
+    BEGIN_MARKER,
+    END_MARKER,
+    BlockError,
+    replace_block,
+)
 from tcpf_gcs.cli import main
-from tcpf_gcs.scenario import load_scenario
-from tcpf_gcs.trajectories.scenario_block import BEGIN_MARKER, END_MARKER, BlockError, replace_block
 
 SPEC = Path("scenarios/paper_5quad.plan.toml")
 SCENARIO = Path("scenarios/paper_5quad.toml")
@@ -79,7 +84,7 @@ def test_round_trip_inserts_then_replaces_and_keeps_the_rest(
 
 
 def test_written_control_points_are_the_certified_ones(scenario: Path) -> None:
-    from tcpf_gcs.trajectories import Trajectory, certify_plan, load_spec, plan
+    from tcpf_core.trajectories import Trajectory, certify_plan, load_spec, plan
 
     spec = load_spec(SPEC)
     expected = plan(spec)

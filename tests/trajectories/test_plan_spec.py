@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from tcpf_gcs.config import ConfigError, field_docs
-from tcpf_gcs.trajectories.spec import PlanSpec, SolverOptions, VehicleSpec, load_spec, loads_spec
+from tcpf_core.config import ConfigError, field_docs
+from tcpf_core.trajectories.spec import PlanSpec, SolverOptions, VehicleSpec, load_spec, loads_spec
 
 GOOD = """
 t_f_s = 19.86

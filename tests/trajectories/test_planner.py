@@ -9,11 +9,11 @@ import itertools
 import numpy as np
 import pytest
 
-from tcpf_gcs.trajectories import bernstein
-from tcpf_gcs.trajectories.bezier import BezierCurve
-from tcpf_gcs.trajectories.planner import InfeasiblePlanError, Plan, cost_matrix, plan
-from tcpf_gcs.trajectories.separation import certify_separation
-from tcpf_gcs.trajectories.spec import PlanSpec, SolverOptions, VehicleSpec, load_spec
+from tcpf_core.trajectories import bernstein
+from tcpf_core.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.planner import InfeasiblePlanError, Plan, cost_matrix, plan
+from tcpf_core.trajectories.separation import certify_separation
+from tcpf_core.trajectories.spec import PlanSpec, SolverOptions, VehicleSpec, load_spec
 
 PAPER_SPEC = "scenarios/paper_5quad.plan.toml"
 

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from tcpf_gcs.trajectories import bernstein
-from tcpf_gcs.trajectories.trajectory import Trajectory, _horner_table, horner_bernstein3
+from tcpf_core.trajectories import bernstein
+from tcpf_core.trajectories.trajectory import Trajectory, _horner_table, horner_bernstein3
 
 _EPS = float(np.finfo(np.float64).eps)
 

@@ -9,13 +9,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.optimize import minimize_scalar
 
-from tcpf_gcs.trajectories.bezier import BezierCurve
-from tcpf_gcs.trajectories.separation import (
+from tcpf_core.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.separation import (
     certify_fleet_separation,
     certify_limit,
     certify_separation,
 )
-from tcpf_gcs.trajectories.trajectory import Trajectory
+from tcpf_core.trajectories.trajectory import Trajectory
 
 TOL_M = 1e-3
 POINT = st.floats(-60.0, 60.0, allow_nan=False, allow_infinity=False)

@@ -8,9 +8,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from tcpf_gcs.ports import find_free_plan
-from tcpf_gcs.wire import Coord, Pace
-from tcpf_gcs.zenoh_transport import FleetSession, ZenohSettings
+from tcpf_core.ports import find_free_plan
+from tcpf_core.transport.wire import Coord, Pace
+from tcpf_core.transport.zenoh_transport import FleetSession, ZenohSettings
 
 FLEET = "held"
 

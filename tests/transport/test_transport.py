@@ -23,9 +23,9 @@ import zenoh
 from proc_sockets import tcp_listening
 from transport_children import TAKEOFF_LIMIT_M, Child
 
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.ports import PortPlan, find_free_plan
-from tcpf_gcs.wire import (
+from tcpf_core.config import ConfigError
+from tcpf_core.ports import PortPlan, find_free_plan
+from tcpf_core.transport.wire import (
     HEADER_SIZE,
     Command,
     CommandCode,
@@ -40,7 +40,12 @@ from tcpf_gcs.wire import (
     encode,
     fleet_tag,
 )
-from tcpf_gcs.zenoh_transport import FleetSession, Received, TransportError, ZenohSettings
+from tcpf_core.transport.zenoh_transport import (
+    FleetSession,
+    Received,
+    TransportError,
+    ZenohSettings,
+)
 
 FLEET = "ttest"
 GCS_ID = 300

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcpf_gcs import wire
-from tcpf_gcs.wire import (
+from tcpf_core.transport import wire
+from tcpf_core.transport.wire import (
     HEADER_SIZE,
     MAX_PACE_KNOTS,
     MAX_TEXT_BYTES,

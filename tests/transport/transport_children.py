@@ -18,8 +18,8 @@ from concurrent.futures import Future
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from tcpf_gcs.wire import Command, CommandCode, Coord, Reply, ReplyStatus
-from tcpf_gcs.zenoh_transport import FleetSession, Received, ZenohSettings
+from tcpf_core.transport.wire import Command, CommandCode, Coord, Reply, ReplyStatus
+from tcpf_core.transport.zenoh_transport import FleetSession, Received, ZenohSettings
 
 TAKEOFF_LIMIT_M = 50.0
 """The test agents reject TAKEOFF above this height."""

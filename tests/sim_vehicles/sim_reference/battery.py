@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim_vehicles.params import QuadrotorParams
+from tcpf_core.vehicle_model import QuadrotorParams
 
 __all__ = ["Battery", "BatteryState"]
 

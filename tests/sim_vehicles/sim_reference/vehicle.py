@@ -4,7 +4,7 @@
 (:mod:`sim_vehicles.mavlink_endpoint`) calls the same methods a lockstep harness calls:
 :meth:`~SimVehicle.arm`, :meth:`~SimVehicle.set_mode`, :meth:`~SimVehicle.takeoff`, ...
 return the :class:`~sim_vehicles.px4.MavResult` a COMMAND_ACK carries;
-:meth:`~SimVehicle.submit_setpoint` takes the typed setpoints of :mod:`tcpf_gcs.setpoints`;
+:meth:`~SimVehicle.submit_setpoint` takes the typed setpoints of :mod:`tcpf_core.setpoints`;
 :meth:`~SimVehicle.telemetry` returns a :class:`TelemetrySnapshot`.
 
 Frames. The vehicle's LOCAL_NED origin, EKF origin and home are its spawn point on the
@@ -24,13 +24,13 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from sim_vehicles.parameters import ParameterStore, ParamSetResult, default_param_specs
-from sim_vehicles.params import QuadrotorParams, WindParams
 from sim_vehicles.px4 import FlightMode, LandedState, MavResult, MavSeverity
 from sim_vehicles.rotations import Quat, Vec3, quat_from_yaw, quat_to_euler, rotate_inverse
 from sim_vehicles.wind import WindField
-from tcpf_gcs.frames import Geodetic, LocalProjection
-from tcpf_gcs.scenario import Scenario
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.frames import Geodetic, LocalProjection
+from tcpf_core.scenario import Scenario
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
+from tcpf_core.vehicle_model import QuadrotorParams, WindParams
 
 from .autopilot import Autopilot, Estimate, SetpointResult
 from .battery import Battery, BatteryState

@@ -34,7 +34,8 @@ class Clock(Protocol):
 
 class WaitClock(Clock, Protocol):
     """A clock a sequencer waits on: on the wall clock waiting is sleeping between polls; on
-    the fleet clock (:class:`~tcpf_gcs.fleetclock.participant.ParticipantClock`) it is taking
+    the fleet clock (:class:`~tcpf_core.transport.fleetclock.participant.ParticipantClock`) it is
+    taking
     part in the ticks; in the lockstep harness it is stepping the fleet."""
 
     def wait_until(self, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:

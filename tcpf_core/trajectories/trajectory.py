@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tcpf_gcs.scenario import TrajectoryConfig
-from tcpf_gcs.trajectories import bernstein
-from tcpf_gcs.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories import bernstein
+from tcpf_core.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.config import TrajectoryConfig
 
 __all__ = ["DesiredState", "FleetState", "FleetTrajectories", "Trajectory", "horner_bernstein3"]
 
@@ -89,7 +89,7 @@ def _horner_table(control_points: FloatArray) -> _HornerTable:
 def horner_bernstein3(table: _HornerTable, s: float) -> Vec3:
     """Σ_k C(n,k)·P_k·s^k·(1 − s)^(n−k) at one parameter ``s``, on Python floats (no numpy).
 
-    The scalar fast path of :func:`~tcpf_gcs.trajectories.bernstein.evaluate` for a curve in
+    The scalar fast path of :func:`~tcpf_core.trajectories.bernstein.evaluate` for a curve in
     R³ (tested against it in ``tests/trajectories/test_scalar_evaluation.py``): Horner's rule
     in u = s/(1 − s) times (1 − s)^n for s ≤ 1/2, in u = (1 − s)/s times s^n above, so that
     |u| ≤ 1 and the evaluation is as well conditioned as the Bernstein form (the split

@@ -1,6 +1,7 @@
 """The tcpf wire protocol: binary message encoding, key layout and the replay rule.
 
-Pure: no Zenoh import, no I/O. :mod:`tcpf_gcs.zenoh_transport` carries these bytes over Zenoh;
+Pure: no Zenoh import, no I/O. :mod:`tcpf_core.transport.zenoh_transport` carries these bytes over
+Zenoh;
 ``docs/protocol.md`` is the normative description (byte tables, rules); this module is its
 implementation and the two must agree.
 
@@ -805,7 +806,7 @@ class Event:
 class Pace:
     """The γ̇_d profile an agent flies, as the GCS's PACE commands made it (≈ 1 Hz).
 
-    The knots are those of :class:`tcpf_gcs.coordination.PaceProfile`: γ̇_d is piecewise
+    The knots are those of :class:`tcpf_core.coordination.PaceProfile`: γ̇_d is piecewise
     linear through ``(knots_t_s[k], knots_rate[k])`` and constant after the last knot; a
     repeated time is a step. A restarted agent takes up the newest profile its peers fly
     (:meth:`newer_than`); ``docs/agent.md``.

@@ -2,7 +2,7 @@
 
 A :class:`FleetSession` is a process's single Zenoh session for one fleet. It
 
-* publishes :mod:`tcpf_gcs.wire` messages on ``tcpf/<fleet>/<vehicle>/<topic>`` (declared
+* publishes :mod:`tcpf_core.transport.wire` messages on ``tcpf/<fleet>/<vehicle>/<topic>`` (declared
   publishers are cached; each sender stream gets its own sequence numbers);
 * receives through ONE wildcard subscriber (``tcpf/<fleet>/**`` by default; measured: the
   Python callback per sample dominates CPU, so one subscriber per process, not one per key),
@@ -43,8 +43,8 @@ from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 
-from tcpf_gcs.config import ConfigError
-from tcpf_gcs.wire import (
+from tcpf_core.config import ConfigError
+from tcpf_core.transport.wire import (
     Body,
     Command,
     Coord,
@@ -457,7 +457,7 @@ class TransportCounters:
     """What a session received: accepted messages and drops by reason.
 
     Every data sample, command query and command reply the session receives increments
-    exactly one of ``accepted`` or a drop counter (the :class:`~tcpf_gcs.wire.DropReason`
+    exactly one of ``accepted`` or a drop counter (the :class:`~tcpf_core.transport.wire.DropReason`
     of the same name).
     """
 
@@ -512,7 +512,7 @@ class FleetSession:
     Parameters
     ----------
     fleet
-        Fleet name (one key segment, see :func:`tcpf_gcs.wire.check_fleet_name`).
+        Fleet name (one key segment, see :func:`tcpf_core.transport.wire.check_fleet_name`).
     settings
         Zenoh configuration.
     clock
@@ -592,7 +592,8 @@ class FleetSession:
         self._alive_cond = threading.Condition(threading.Lock())
         self._join_cbs: list[Callable[[int], None]] = []
         self._leave_cbs: list[Callable[[int], None]] = []
-        # Delivery ledger of the fleet clock (tcpf_gcs.fleetclock): what this session sent and
+        # Delivery ledger of the fleet clock (tcpf_core.transport.fleetclock): what this session
+        # sent and
         # received, per ledger key ("z:<key under the fleet prefix>", "z:reply/<gs id>").
         self._ledger_sent: dict[str, int] = {}
         self._ledger_received: dict[str, int] = {}
@@ -729,7 +730,8 @@ class FleetSession:
         Raises
         ------
         ValueError
-            If this sender may not publish this body (see :func:`tcpf_gcs.wire.data_key`).
+            If this sender may not publish this body (see
+            :func:`tcpf_core.transport.wire.data_key`).
         TransportError
             If the session is closed.
         """
@@ -994,7 +996,8 @@ class FleetSession:
         if first:
             _log.exception("handler %r failed on a message from %s", handler, key)
 
-    # -- the fleet clock's own keys (tcpf_gcs.fleetclock) -------------------------------------
+    # -- the fleet clock's own keys (tcpf_core.transport.fleetclock)
+    # -------------------------------------
 
     @property
     def prefix(self) -> str:

@@ -1,14 +1,15 @@
 """A participant of the fleet clock: it advances only on phases and acknowledges each one.
 
 A :class:`TickParticipant` is what a simulator host, an agent host or a ground-station command
-runs on ``--clock sim`` (the protocol: :mod:`tcpf_gcs.fleetclock.protocol`). Its loop is::
+runs on ``--clock sim`` (the protocol: :mod:`tcpf_core.transport.fleetclock.protocol`). Its loop
+is::
 
     while (phase := participant.next_phase(should_stop)) is not None:
         participant.wait_delivered(phase, ...)   # what was sent to it is all here
         ...                                       # the work of the phase
         participant.ack(phase, sent)              # cumulative counts of what it sent
 
-:class:`TickClock` is the :class:`~tcpf_gcs.clock.Clock` of such a process: it reads the fleet
+:class:`TickClock` is the :class:`~tcpf_core.clock.Clock` of such a process: it reads the fleet
 time the host last set from a phase, so that the agent, the link and the session run the
 same code as on the wall clock. :class:`FleetTime` follows the phases without taking part
 (``status``, ``monitor``, ``start``, ``pace``).
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
-from tcpf_gcs.fleetclock.protocol import (
+from tcpf_core.transport.fleetclock.protocol import (
     Ack,
     ClockInfo,
     ParticipantId,
@@ -84,7 +85,7 @@ class ParticipantStats:
 
 
 class TickClock:
-    """The fleet time as its host last set it (a :class:`~tcpf_gcs.clock.Clock`).
+    """The fleet time as its host last set it (a :class:`~tcpf_core.clock.Clock`).
 
     ``monotonic()`` counts seconds from the fleet clock's epoch (tick 0), ``wall_ns()`` is the
     fleet's UTC time. It stands still between phases: waiting on it is taking part in the
@@ -130,7 +131,8 @@ class TickParticipant:
     Parameters
     ----------
     session
-        The process's :class:`~tcpf_gcs.zenoh_transport.FleetSession`. Its held delivery is
+        The process's :class:`~tcpf_core.transport.zenoh_transport.FleetSession`. Its held delivery
+        is
         switched on: data samples reach their handlers only at :meth:`deliver` (the host calls
         it at the start of its phase), in a fixed order.
     who
@@ -421,7 +423,7 @@ class FleetClockGone(RuntimeError):
 
 
 class ParticipantClock:
-    """A ground station's :class:`~tcpf_gcs.clock.WaitClock` on the fleet clock: waiting is
+    """A ground station's :class:`~tcpf_core.clock.WaitClock` on the fleet clock: waiting is
     taking part (``tcpf-gcs mission run`` on a ``--clock sim`` fleet).
 
     Between waits it *holds* the phase it is in (the fleet does not advance: what it decides
@@ -493,7 +495,7 @@ class ParticipantClock:
 
 class FleetTime:
     """The fleet's time, followed from the phases without taking part (a
-    :class:`~tcpf_gcs.clock.Clock`): what ``status``, ``monitor``, ``start`` and ``pace`` read
+    :class:`~tcpf_core.clock.Clock`): what ``status``, ``monitor``, ``start`` and ``pace`` read
     on ``--clock sim``. Before the first phase it reads the authority's info."""
 
     stuck_s = 30.0

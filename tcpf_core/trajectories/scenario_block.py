@@ -13,7 +13,7 @@ are pure (text in, text out); the command line does the file I/O.
 
 from __future__ import annotations
 
-from tcpf_gcs.trajectories.planner import Plan
+from tcpf_core.trajectories.planner import Plan
 
 __all__ = ["BEGIN_MARKER", "END_MARKER", "BlockError", "render_block", "replace_block"]
 

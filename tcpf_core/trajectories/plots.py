@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcpf_gcs.trajectories.separation import SeparationCertificate, certify_fleet_separation
-from tcpf_gcs.trajectories.trajectory import Trajectory
+from tcpf_core.trajectories.separation import SeparationCertificate, certify_fleet_separation
+from tcpf_core.trajectories.trajectory import Trajectory
 
 __all__ = ["plot_separation", "plot_trajectories_3d"]
 

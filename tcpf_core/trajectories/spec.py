@@ -1,6 +1,6 @@
 """Planner specification files: what ``tcpf-gcs plan SPEC.toml`` is asked to plan.
 
-A spec is a TOML file parsed with :mod:`tcpf_gcs.config` into the frozen dataclasses below
+A spec is a TOML file parsed with :mod:`tcpf_core.config` into the frozen dataclasses below
 (unknown keys rejected, errors naming file, key and problem). Every key is documented in
 ``docs/trajectories.md``; the attribute docstrings here are the reference.
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from tcpf_gcs.config import FieldError, load_toml, loads_toml, parse
+from tcpf_core.config import FieldError, load_toml, loads_toml, parse
 
 __all__ = ["PlanSpec", "SolverOptions", "VehicleSpec", "load_spec", "loads_spec"]
 
@@ -161,7 +161,7 @@ def load_spec(path: str | Path) -> PlanSpec:
 
     Raises
     ------
-    tcpf_gcs.config.ConfigError
+    tcpf_core.config.ConfigError
         Naming the file, the dotted key and what was expected.
     """
     return parse(PlanSpec, load_toml(path), str(path))

@@ -26,7 +26,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from tcpf_gcs.topology import Schedule, laplacian
+from tcpf_core.topology import Schedule, laplacian
 
 __all__ = [
     "GainCondition",

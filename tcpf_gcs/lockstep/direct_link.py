@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 from sim_vehicles.px4 import FlightMode, MavResult
 from sim_vehicles.vehicle import SimVehicle
+from tcpf_core.setpoints import AttitudeTarget, PositionTarget
 from tcpf_gcs.agent.link import (
     CommandResult,
     Flavour,
@@ -24,7 +25,6 @@ from tcpf_gcs.agent.link import (
     VehicleLink,
     VehicleState,
 )
-from tcpf_gcs.setpoints import AttitudeTarget, PositionTarget
 
 __all__ = ["DirectLink"]
 

@@ -40,7 +40,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from tcpf_gcs.topology import Edge, Schedule
+from tcpf_core.topology import Edge, Schedule
 
 __all__ = [
     "Assumption3Result",

@@ -1,6 +1,6 @@
 """Multi-vehicle Bézier trajectory planner with certified constraints.
 
-Given a :class:`~tcpf_gcs.trajectories.spec.PlanSpec` (start and end positions and velocities
+Given a :class:`~tcpf_core.trajectories.spec.PlanSpec` (start and end positions and velocities
 per vehicle, a common ``t_f``, ``d_safe``, ``v_max``, ``a_max``), :func:`plan` finds Bézier
 curves of degree N on ``[0, t_f]`` that
 
@@ -17,7 +17,7 @@ derivative matrix); nothing is sampled in it.
 
 Constraints are enforced at sample instants by SLSQP (with the limits tightened by
 ``solver.margin``), then **certified** on the whole interval with Bernstein branch and bound
-(:mod:`tcpf_gcs.trajectories.separation`). When certification fails, the instants of the
+(:mod:`tcpf_core.trajectories.separation`). When certification fails, the instants of the
 violations are added to the samples and the problem is solved again from the current point;
 after ``solver.max_rounds`` rounds the planner gives up with :class:`InfeasiblePlanError`
 naming the violated constraint, the vehicles and the numbers. Obvious infeasibility (start or
@@ -42,17 +42,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
-from tcpf_gcs.trajectories import bernstein
-from tcpf_gcs.trajectories.bezier import BezierCurve
-from tcpf_gcs.trajectories.separation import (
+from tcpf_core.trajectories import bernstein
+from tcpf_core.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.separation import (
     LimitCertificate,
     SeparationCertificate,
     Status,
     certify_limit,
     certify_separation,
 )
-from tcpf_gcs.trajectories.spec import PlanSpec, VehicleSpec
-from tcpf_gcs.trajectories.trajectory import Trajectory
+from tcpf_core.trajectories.spec import PlanSpec, VehicleSpec
+from tcpf_core.trajectories.trajectory import Trajectory
 
 __all__ = [
     "InfeasiblePlanError",

@@ -26,8 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm, null_space
 
-from tcpf_gcs.coordination import q_matrix
-from tcpf_gcs.topology import Schedule, laplacian
+from tcpf_core.coordination import q_matrix
+from tcpf_core.topology import Schedule, laplacian
 
 __all__ = [
     "ConsensusWeights",

@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from tcpf_gcs.fleetclock.protocol import (
+from tcpf_core.transport.fleetclock.protocol import (
     PHASES_OF_ROLE,
     ClockInfo,
     ParticipantId,
@@ -85,7 +85,7 @@ class ClockAuthority:
     Parameters
     ----------
     session
-        A :class:`~tcpf_gcs.zenoh_transport.FleetSession` of the fleet.
+        A :class:`~tcpf_core.transport.zenoh_transport.FleetSession` of the fleet.
     step_ns
         Length of a tick (one agent period), ns.
     speed

@@ -1,7 +1,7 @@
 """Physical parameters of the simulated quadrotor and of the wind, with units.
 
 These dataclasses are the ``[vehicle_model]`` and ``[wind]`` sections of a scenario file
-(``tcpf_gcs.scenario``); every field documents its unit. The defaults describe a 1.5 kg
+(``tcpf_core.scenario``); every field documents its unit. The defaults describe a 1.5 kg
 quadrotor of the 3DR Iris class (the PX4 SITL reference airframe).
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tcpf_gcs.config import FieldError
+from tcpf_core.config import FieldError
 
 __all__ = ["Gust", "QuadrotorParams", "TurbulenceParams", "WindParams"]
 

@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from tcpf_gcs.config import FieldError
+from tcpf_core.config import FieldError
 
 __all__ = [
     "Digraph",
@@ -406,7 +406,7 @@ def circulant_schedule(n: int, offsets: Sequence[int], duration_s: Number | str)
 
     **Consensus is the mean.** Every slot Laplacian is I − P with P a permutation matrix, so
     1ᵀL(t) = 0 at all times: the fleet's mean virtual time is invariant under the coupling and
-    the consensus weights (:func:`tcpf_gcs.theory.rates.consensus_weights`) are uniform.
+    the consensus weights (:func:`tcpf_core.theory.rates.consensus_weights`) are uniform.
 
     Examples
     --------

@@ -3,8 +3,8 @@
 For two Bézier curves ``p_i``, ``p_j`` on the same interval, the difference ``p_i − p_j`` is a
 Bézier curve of degree ``N`` (the larger degree) and its squared norm
 ``f(t) = ‖p_i(t) − p_j(t)‖²`` is a Bernstein polynomial of degree ``2N`` whose coefficients
-are computed exactly from the control points (:func:`tcpf_gcs.trajectories.bernstein.product`).
-Branch and bound on ``f`` (:func:`tcpf_gcs.trajectories.bernstein.minimum`) then brackets the
+are computed exactly from the control points (:func:`tcpf_core.trajectories.bernstein.product`).
+Branch and bound on ``f`` (:func:`tcpf_core.trajectories.bernstein.minimum`) then brackets the
 minimum distance: the minimum of the Bernstein coefficients of each subinterval is a lower
 bound (the certificate), the values at subinterval end points are upper bounds (attained
 distances). Subdivision continues until the bracket is narrower than ``tol_m`` or, with
@@ -22,9 +22,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
-from tcpf_gcs.trajectories import bernstein
-from tcpf_gcs.trajectories.bezier import BezierCurve
-from tcpf_gcs.trajectories.trajectory import Trajectory
+from tcpf_core.trajectories import bernstein
+from tcpf_core.trajectories.bezier import BezierCurve
+from tcpf_core.trajectories.trajectory import Trajectory
 
 __all__ = [
     "LimitCertificate",

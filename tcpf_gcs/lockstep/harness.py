@@ -10,7 +10,7 @@ deterministically, faster than real time:
   during a round of ticks (γ, pace profiles, events) are delivered after the round
   (:class:`InProcessBus`), so every agent sees its neighbours' samples of the previous tick, in
   every round;
-* agents talk to their vehicles through :class:`~tcpf_gcs.agent.direct_link.DirectLink` and to
+* agents talk to their vehicles through :class:`~tcpf_gcs.lockstep.direct_link.DirectLink` and to
   the "GCS" (this harness) through the same commands the real GCS sends (PREPARE, START).
 
 Vehicles start hovering at their mission start points (the SITL harness flies there after a
@@ -37,13 +37,13 @@ from typing import Any, NamedTuple
 
 from sim_vehicles.px4 import FlightMode
 from sim_vehicles.vehicle import SimVehicle
+from tcpf_core.clock import SimClock
+from tcpf_core.frames import FrameMap
+from tcpf_core.scenario import Scenario
+from tcpf_core.transport.wire import Command, Event, Reply
 from tcpf_gcs.agent.agent import Agent, Phase
-from tcpf_gcs.agent.direct_link import DirectLink
 from tcpf_gcs.agent.flightlog import FlightLog
-from tcpf_gcs.clock import SimClock
-from tcpf_gcs.frames import FrameMap
-from tcpf_gcs.scenario import Scenario
-from tcpf_gcs.wire import Command, Event, Reply
+from tcpf_gcs.lockstep.direct_link import DirectLink
 
 __all__ = ["InProcessBus", "LockstepHarness", "LockstepResult", "RoundTiming", "run_lockstep"]
 
@@ -57,7 +57,8 @@ class _Header(NamedTuple):
 
 
 class _Received(NamedTuple):
-    """A delivered message, as :class:`~tcpf_gcs.zenoh_transport.FleetSession` hands it over."""
+    """A delivered message, as :class:`~tcpf_core.transport.zenoh_transport.FleetSession` hands it
+    over."""
 
     header: _Header
     body: Any

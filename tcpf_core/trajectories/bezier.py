@@ -8,7 +8,7 @@ the convex hull of the control points contains it, which gives bounds that subdi
 refines (:meth:`BezierCurve.coordinate_bounds`, :meth:`BezierCurve.norm_bounds`).
 
 Evaluation outside ``[t0_s, t1_s]`` evaluates the polynomial's extension; the hold-the-end-point
-semantics that controllers need live in :class:`tcpf_gcs.trajectories.trajectory.Trajectory`.
+semantics that controllers need live in :class:`tcpf_core.trajectories.trajectory.Trajectory`.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tcpf_gcs.trajectories import bernstein
-from tcpf_gcs.trajectories.bernstein import Enclosure
+from tcpf_core.trajectories import bernstein
+from tcpf_core.trajectories.bernstein import Enclosure
 
 __all__ = ["ArcLength", "BezierCurve"]
 

@@ -23,8 +23,8 @@ from functools import cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tcpf_gcs.config import FieldError
-from tcpf_gcs.topology import Schedule
+from tcpf_core.config import FieldError
+from tcpf_core.topology import Schedule
 
 __all__ = [
     "FleetRun",
@@ -323,7 +323,7 @@ def integrate_fleet(
     Parameters
     ----------
     schedule
-        :class:`~tcpf_gcs.topology.Schedule`.
+        :class:`~tcpf_core.topology.Schedule`.
     alpha_fn
         ᾱ(t, γ, γ̇) for the fleet (default 0: the pure coordination dynamics).
     """

@@ -2,31 +2,31 @@
 
 Modules (one concept each):
 
-* :mod:`~tcpf_gcs.trajectories.bernstein`: Bernstein-polynomial arithmetic (basis, derivative,
+* :mod:`~tcpf_core.trajectories.bernstein`: Bernstein-polynomial arithmetic (basis, derivative,
   split, elevation, products, Gram matrix) and certified branch-and-bound range bounds;
-* :mod:`~tcpf_gcs.trajectories.bezier`: :class:`BezierCurve`, curves of any degree in Rᵈ;
-* :mod:`~tcpf_gcs.trajectories.trajectory`: :class:`Trajectory` (p_d, ṗ_d, p̈_d for the
+* :mod:`~tcpf_core.trajectories.bezier`: :class:`BezierCurve`, curves of any degree in Rᵈ;
+* :mod:`~tcpf_core.trajectories.trajectory`: :class:`Trajectory` (p_d, ṗ_d, p̈_d for the
   controller and the coordination law) and :class:`FleetTrajectories`;
-* :mod:`~tcpf_gcs.trajectories.separation`: certified minimum distance between curves and
+* :mod:`~tcpf_core.trajectories.separation`: certified minimum distance between curves and
   certified speed/acceleration limits;
-* :mod:`~tcpf_gcs.trajectories.spec`: the planner spec file;
-* :mod:`~tcpf_gcs.trajectories.planner`: :func:`plan`, certified multi-vehicle planning;
-* :mod:`~tcpf_gcs.trajectories.scenario_block`: the generated block in scenario files;
-* :mod:`~tcpf_gcs.trajectories.plots`: figures (needs matplotlib; imported lazily).
+* :mod:`~tcpf_core.trajectories.spec`: the planner spec file;
+* :mod:`~tcpf_core.trajectories.planner`: :func:`plan`, certified multi-vehicle planning;
+* :mod:`~tcpf_core.trajectories.scenario_block`: the generated block in scenario files;
+* :mod:`~tcpf_core.trajectories.plots`: figures (needs matplotlib; imported lazily).
 
 See ``docs/trajectories.md``.
 """
 
-from tcpf_gcs.trajectories.bernstein import Enclosure
-from tcpf_gcs.trajectories.bezier import ArcLength, BezierCurve
-from tcpf_gcs.trajectories.separation import (
+from tcpf_core.trajectories.bernstein import Enclosure
+from tcpf_core.trajectories.bezier import ArcLength, BezierCurve
+from tcpf_core.trajectories.separation import (
     LimitCertificate,
     SeparationCertificate,
     certify_fleet_separation,
     certify_limit,
     certify_separation,
 )
-from tcpf_gcs.trajectories.trajectory import (
+from tcpf_core.trajectories.trajectory import (
     DesiredState,
     FleetState,
     FleetTrajectories,

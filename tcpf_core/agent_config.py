@@ -1,14 +1,48 @@
-"""The ``[agent]`` scenario section: rates, path-following controller, timeouts."""
+"""The ``[agent]`` scenario section: rates, path-following controller and its gains, timeouts.
+
+Configuration as data (the scenario model); the agent (``tcpf_gcs.agent``) runs it.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Literal
 
-from tcpf_gcs.agent.pathfollow import PathFollowingGains
-from tcpf_gcs.config import FieldError
+from tcpf_core.config import FieldError
 
-__all__ = ["AgentConfig"]
+__all__ = ["AgentConfig", "PathFollowingGains"]
+
+
+@dataclass(frozen=True)
+class PathFollowingGains:
+    """Gains of the body-rates path-following controller (``controller = "rates"``)."""
+
+    k_position_1_s2: float = 2.0
+    """Position gain K_p on e_p, 1/s² (commanded acceleration per metre of error)."""
+    k_velocity_1_s: float = 3.0
+    """Velocity gain K_v on e_v, 1/s."""
+    k_attitude_1_s: float = 6.0
+    """Attitude gain K_R: body rate per radian of attitude error, 1/s."""
+    max_tilt_deg: float = 35.0
+    """Largest tilt of the commanded thrust from vertical, degrees."""
+    max_accel_m_s2: float = 8.0
+    """Largest acceleration: the horizontal command of the rates controller and the norm of the
+    acceleration feed-forward of both controllers, m/s²."""
+    max_rate_rad_s: float = 3.0
+    """Largest commanded body rate on each axis, rad/s."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "k_position_1_s2",
+            "k_velocity_1_s",
+            "k_attitude_1_s",
+            "max_accel_m_s2",
+            "max_rate_rad_s",
+        ):
+            if not getattr(self, name) > 0.0:
+                raise FieldError(name, f"must be > 0 (got {getattr(self, name)})")
+        if not 0.0 < self.max_tilt_deg < 90.0:
+            raise FieldError("max_tilt_deg", f"must be in (0, 90) (got {self.max_tilt_deg})")
 
 
 @dataclass(frozen=True)

@@ -5,12 +5,12 @@ the link schedule (``[network]``), each vehicle with its trajectory (``[[vehicle
 simulated vehicle model and wind (``[vehicle_model]``, ``[wind]``). Every key is documented in
 ``docs/scenarios.md`` (generated from the attribute docstrings below and checked by a test).
 
->>> from tcpf_gcs.scenario import load_scenario
+>>> from tcpf_core.scenario import load_scenario
 >>> sc = load_scenario("scenarios/paper_5quad.toml")   # doctest: +SKIP
 >>> sc.schedule.period_s                                # doctest: +SKIP
 Fraction(9, 100)
 
-Errors are :class:`tcpf_gcs.config.ConfigError` and name the file, the key and the problem.
+Errors are :class:`tcpf_core.config.ConfigError` and name the file, the key and the problem.
 """
 
 from __future__ import annotations
@@ -22,9 +22,8 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
 
-from sim_vehicles.params import QuadrotorParams, WindParams
-from tcpf_gcs.agent.config import AgentConfig
-from tcpf_gcs.config import (
+from tcpf_core.agent_config import AgentConfig
+from tcpf_core.config import (
     ConfigError,
     FieldError,
     field_docs,
@@ -34,9 +33,11 @@ from tcpf_gcs.config import (
     schema_markdown,
     to_toml,
 )
-from tcpf_gcs.coordination import Gains, PaceProfile
-from tcpf_gcs.frames import Geodetic
-from tcpf_gcs.topology import Digraph, Schedule, Slot, digraph_from_edges
+from tcpf_core.coordination import Gains, PaceProfile
+from tcpf_core.frames import Geodetic
+from tcpf_core.topology import Digraph, Schedule, Slot, digraph_from_edges
+from tcpf_core.trajectories.config import TrajectoryConfig
+from tcpf_core.vehicle_model import QuadrotorParams, WindParams
 
 __all__ = [
     "Gains",
@@ -82,7 +83,7 @@ class OriginConfig:
 
     @property
     def geodetic(self) -> Geodetic:
-        """The origin as a :class:`~tcpf_gcs.frames.Geodetic`."""
+        """The origin as a :class:`~tcpf_core.frames.Geodetic`."""
         return Geodetic(self.lat_deg, self.lon_deg, self.alt_m)
 
 
@@ -127,7 +128,7 @@ class Mission:
 
     @property
     def pace_profile(self) -> PaceProfile:
-        """γ̇_d(t) as a :class:`~tcpf_gcs.coordination.PaceProfile`."""
+        """γ̇_d(t) as a :class:`~tcpf_core.coordination.PaceProfile`."""
         return PaceProfile.from_changes([(p.at_s, p.rate, p.ramp_s) for p in self.pace])
 
     def __post_init__(self) -> None:
@@ -265,7 +266,7 @@ class NetworkConfig:
             raise FieldError("tail", f"unknown graph {self.tail!r}; defined: {sorted(self.graphs)}")
 
     def build_schedule(self, vehicle_ids: tuple[int, ...]) -> Schedule:
-        """The :class:`~tcpf_gcs.topology.Schedule` of this section (raises FieldError)."""
+        """The :class:`~tcpf_core.topology.Schedule` of this section (raises FieldError)."""
         named: dict[str, Digraph] = {
             name: digraph_from_edges(edges, f"graphs.{name}", name)
             for name, edges in self.graphs.items()
@@ -329,23 +330,6 @@ class VehicleConfig:
     def display_name(self) -> str:
         """``name`` or ``quad<id>``."""
         return self.name or f"quad{self.id}"
-
-
-@dataclass(frozen=True)
-class TrajectoryConfig:
-    """One ``[[trajectories]]`` table: the desired trajectory p_d(t_d), t_d ∈ [0, t_f], of a
-    vehicle, as a Bézier curve given by its control points."""
-
-    vehicle: int
-    """Id of the vehicle that flies this trajectory."""
-    control_points_enu_m: tuple[tuple[float, float, float], ...]
-    """Control points in the scenario ENU frame, m; the degree is their number minus one."""
-    kind: Literal["bezier"] = "bezier"
-    """Trajectory representation; only ``bezier`` is defined."""
-
-    def __post_init__(self) -> None:
-        if len(self.control_points_enu_m) < 2:
-            raise FieldError("control_points_enu_m", "a Bézier curve needs at least 2 points")
 
 
 # ----------------------------------------------------------------------------------- scenario

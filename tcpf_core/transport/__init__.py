@@ -1,0 +1,1 @@
+"""The fleet network: the Zenoh wire format, the session, the fleet clock."""
