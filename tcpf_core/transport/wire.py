@@ -42,6 +42,7 @@ __all__ = [
     "MAX_PACE_KNOTS",
     "MAX_TEXT_BYTES",
     "MISSION_SEGMENT",
+    "OPERATOR_CODES",
     "PROTOCOL_VERSION",
     "SUPPORTED_VERSIONS",
     "VEHICLE_IDS",
@@ -59,6 +60,7 @@ __all__ = [
     "EventLevel",
     "Header",
     "LandedState",
+    "Latch",
     "LinkCounters",
     "LinkState",
     "MavlinkFrame",
@@ -192,6 +194,7 @@ class MsgType(enum.IntEnum):
     REPLY = 5
     EVENT = 6
     PACE = 7
+    LATCH = 8
 
 
 class LinkState(enum.IntEnum):
@@ -258,6 +261,14 @@ class CommandCode(enum.IntEnum):
     LAND = 8
     RTL = 9
     ABORT = 10
+    RELEASE = 11
+    """Clear the fleet's operator latch (:class:`Latch`): the vehicle must be on the ground."""
+
+
+OPERATOR_CODES: Final = frozenset(
+    {CommandCode.HOLD, CommandCode.LAND, CommandCode.RTL, CommandCode.ABORT}
+)
+"""The operator's commands: each sets the fleet's operator latch (:class:`Latch`)."""
 
 
 class ReplyStatus(enum.IntEnum):
@@ -547,10 +558,17 @@ class Telemetry:
     neighbours_used: tuple[int, ...] = ()
     links: tuple[LinkCounters, ...] = ()
     phase: AgentPhase = AgentPhase.IDLE
+    latch: int = 0
+    """The operator latch as this agent holds it: the :class:`CommandCode` of the operator
+    command that set it (HOLD, LAND, RTL, ABORT), 0 when none is set (:class:`Latch`)."""
 
     def __post_init__(self) -> None:
         c = "Telemetry"
         object.__setattr__(self, "phase", _enum(c, "phase", AgentPhase, self.phase))
+        if self.latch != 0 and self.latch not in OPERATOR_CODES:
+            raise BadFieldError(
+                f"{c}.latch", f"must be 0 or an operator command code, got {self.latch!r}"
+            )
         object.__setattr__(self, "link_state", _enum(c, "link_state", LinkState, self.link_state))
         object.__setattr__(
             self, "landed_state", _enum(c, "landed_state", LandedState, self.landed_state)
@@ -636,6 +654,7 @@ _COMMAND_ARGS: Final[dict[CommandCode, tuple[str, ...]]] = {
     CommandCode.LAND: (),
     CommandCode.RTL: (),
     CommandCode.ABORT: (),
+    CommandCode.RELEASE: (),
 }
 _ALL_COMMAND_ARGS: Final = ("alt_m", "t0_utc_ns", "rate", "at_mission_time_s")
 
@@ -741,6 +760,11 @@ class Command:
     def abort(cls) -> Command:
         """ABORT the mission (the agent's abort procedure)."""
         return cls(CommandCode.ABORT)
+
+    @classmethod
+    def release(cls) -> Command:
+        """RELEASE the operator latch (the vehicle must be on the ground)."""
+        return cls(CommandCode.RELEASE)
 
     def describe(self) -> str:
         """Human-readable form, e.g. ``TAKEOFF(alt_m=10.0)``."""
@@ -874,7 +898,73 @@ class Pace:
         return self.revision > other.revision
 
 
-Body = Coord | Telemetry | MavlinkFrame | Command | Reply | Event | Pace
+@dataclass(frozen=True, slots=True)
+class Latch:
+    """The fleet's operator latch as an agent holds it (on change and ≈ 1 Hz).
+
+    An operator's HOLD, LAND, RTL or ABORT, from any ground station to any vehicle, sets it;
+    every agent takes up the newest latch its peers publish, so it is fleet-wide. While it is
+    set no automation arms, takes off, engages OFFBOARD/GUIDED or starts a mission: agents
+    refuse ARM, TAKEOFF, PREPARE, START and PACE and never re-engage OFFBOARD by themselves.
+    Only an explicit RELEASE clears it (``tcpf-gcs release``, or ``mission run`` once every
+    vehicle is on the ground). ``docs/agent.md`` § Operator latch.
+
+    Parameters
+    ----------
+    code
+        The operator command that set it (one of :data:`OPERATOR_CODES`), or ``RELEASE``:
+        cleared.
+    by
+        Who did: the ground station's sender id (256..65535).
+    vehicle_id
+        The vehicle the command was sent to (1..255).
+    since_utc_ns
+        When the agent accepted it, UTC ns since 1970 (``1..2**63-1``): the newest wins.
+    mission_time_s
+        The mission time then (NaN before the mission starts).
+    """
+
+    MSG_TYPE: ClassVar[MsgType] = MsgType.LATCH
+
+    code: CommandCode
+    by: int
+    vehicle_id: int
+    since_utc_ns: int
+    mission_time_s: float = math.nan
+
+    def __post_init__(self) -> None:
+        c = "Latch"
+        if self.code not in OPERATOR_CODES and self.code is not CommandCode.RELEASE:
+            raise BadFieldError(
+                f"{c}.code", f"must be HOLD, LAND, RTL, ABORT or RELEASE, got {self.code!r}"
+            )
+        if not is_ground_station_id(self.by):
+            raise BadFieldError(f"{c}.by", f"must be a ground station id, got {self.by!r}")
+        if not is_vehicle_id(self.vehicle_id):
+            raise BadFieldError(f"{c}.vehicle_id", f"must be 1..255, got {self.vehicle_id!r}")
+        _int_range(c, "since_utc_ns", self.since_utc_ns, 1, _I64_MAX)
+        if not (math.isnan(self.mission_time_s) or math.isfinite(self.mission_time_s)):
+            raise BadFieldError(
+                f"{c}.mission_time_s", f"must be finite or NaN, got {self.mission_time_s!r}"
+            )
+
+    @property
+    def is_set(self) -> bool:
+        """Whether the latch is set (False: released)."""
+        return self.code is not CommandCode.RELEASE
+
+    def describe(self) -> str:
+        """``ABORT by ground station 4242 to vehicle 3 at mission time 7.31 s``."""
+        when = (
+            "before the mission"
+            if math.isnan(self.mission_time_s)
+            else f"at mission time {self.mission_time_s:.2f} s"
+        )
+        what = "released" if not self.is_set else self.code.name
+        return f"{what} by ground station {self.by} to vehicle {self.vehicle_id} {when}"
+
+
+Body = Coord | Telemetry | MavlinkFrame | Command | Reply | Event | Pace | Latch
 """Any message body."""
 
 
@@ -904,6 +994,7 @@ _REPLY_FIXED = struct.Struct("<BB")
 _EVENT_FIXED = struct.Struct("<B")
 _PACE_FIXED = struct.Struct("<IB3sq")  # changes, n_knots, reserved, changed_utc_ns
 _PACE_KNOT = struct.Struct("<dd")  # t_s, rate
+_LATCH = struct.Struct("<BxHBxxxqd")  # code, by, vehicle id, since_utc_ns, mission time
 assert _HEADER.size == HEADER_SIZE
 assert _COORD.size == HEADER_SIZE + _COORD_BODY.size
 
@@ -948,7 +1039,7 @@ def _enc_telemetry(h: Header, b: Telemetry) -> bytes:
             len(b.neighbours_used),
             len(b.links),
             b.phase,
-            b"\0\0",
+            bytes((b.latch, 0)),
             b.custom_mode,
             b.battery_pct,
             *b.position_enu_m,
@@ -1006,6 +1097,12 @@ def _enc_pace(h: Header, b: Pace) -> bytes:
     )
 
 
+def _enc_latch(h: Header, b: Latch) -> bytes:
+    return _pack_header(h, MsgType.LATCH) + _LATCH.pack(
+        b.code, b.by, b.vehicle_id, b.since_utc_ns, b.mission_time_s
+    )
+
+
 _ENCODERS: Final = {
     Coord: _enc_coord,
     Telemetry: _enc_telemetry,
@@ -1014,6 +1111,7 @@ _ENCODERS: Final = {
     Reply: _enc_reply,
     Event: _enc_event,
     Pace: _enc_pace,
+    Latch: _enc_latch,
 }
 
 
@@ -1084,8 +1182,8 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
     ) = _TELEM_FIXED.unpack_from(payload, off)
     if armed > 1:
         raise BadFieldError("Telemetry.armed", f"must be 0 or 1, got {armed}")
-    if reserved != b"\0\0":
-        raise BadFieldError("Telemetry.reserved", f"bytes 6-7 must be 0, got {reserved!r}")
+    if reserved[1] != 0:
+        raise BadFieldError("Telemetry.reserved", f"byte 7 must be 0, got {reserved[1]}")
     off += _TELEM_FIXED.size
     end = off + n_links * _LINK.size + n_used
     _need(payload, 0, end, f"Telemetry with {n_links} links and {n_used} neighbour ids")
@@ -1109,6 +1207,7 @@ def _dec_telemetry(payload: bytes) -> Telemetry:
         alpha_bar=alpha_bar,
         neighbours_used=used,
         links=links,
+        latch=reserved[0],
         phase=phase,
     )
 
@@ -1177,6 +1276,18 @@ def _dec_pace(payload: bytes) -> Pace:
     return Pace(values[0::2], values[1::2], changes, changed_ns)
 
 
+def _dec_latch(payload: bytes) -> Latch:
+    off = HEADER_SIZE
+    _need(payload, off, _LATCH.size, "Latch")
+    _exact(payload, off + _LATCH.size, "Latch")
+    code, by, vid, since, mt = _LATCH.unpack_from(payload, off)
+    try:
+        cc = CommandCode(code)
+    except ValueError:
+        raise BadFieldError("Latch.code", f"unknown command code {code}") from None
+    return Latch(cc, by, vid, since, mt)
+
+
 _DECODERS: Final = {
     MsgType.COORD: _dec_coord,
     MsgType.TELEMETRY: _dec_telemetry,
@@ -1185,6 +1296,7 @@ _DECODERS: Final = {
     MsgType.REPLY: _dec_reply,
     MsgType.EVENT: _dec_event,
     MsgType.PACE: _dec_pace,
+    MsgType.LATCH: _dec_latch,
 }
 
 
@@ -1285,6 +1397,7 @@ _VEHICLE_TOPICS: Final[dict[str, MsgType]] = {
     "mavlink/down": MsgType.MAVLINK,
     "mavlink/up": MsgType.MAVLINK,
     "pace": MsgType.PACE,
+    "latch": MsgType.LATCH,
 }
 _MISSION_TOPICS: Final[dict[str, MsgType]] = {
     "event": MsgType.EVENT,
@@ -1294,6 +1407,7 @@ _TOPIC_OF_TYPE: Final = {
     Telemetry: "telemetry",
     Event: "event",
     Pace: "pace",
+    Latch: "latch",
 }
 
 
@@ -1338,7 +1452,7 @@ def data_key(fleet: str, sender_id: int, body: Body) -> str:
     body                      sender                 key (under ``tcpf/<fleet>/``)
     ========================  =====================  ==========================================
     Coord, Telemetry          vehicle ``v``          ``v/coord``, ``v/telemetry``
-    Pace                      vehicle ``v``          ``v/pace``
+    Pace, Latch               vehicle ``v``          ``v/pace``, ``v/latch``
     Event                     vehicle ``v``          ``v/event``
     Event                     ground station         ``mission/event``
     MavlinkFrame DOWN         vehicle ``v``          ``v/mavlink/down`` (``body.vehicle_id == v``)

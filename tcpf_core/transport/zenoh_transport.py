@@ -53,6 +53,7 @@ from tcpf_core.transport.wire import (
     Envelope,
     Event,
     Header,
+    Latch,
     MavlinkFrame,
     MsgType,
     Pace,
@@ -489,6 +490,7 @@ _QOS: dict[type, dict[str, Any]] = {  # every published message type, with its Q
     MavlinkFrame: {"priority": zenoh.Priority.DATA, "express": True},
     Event: {"priority": zenoh.Priority.DATA_LOW},
     Pace: {"priority": zenoh.Priority.DATA},
+    Latch: {"priority": zenoh.Priority.DATA_HIGH, "express": True},
 }
 
 

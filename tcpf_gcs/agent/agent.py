@@ -58,12 +58,14 @@ from tcpf_core.transport.wire import (
     Event,
     EventLevel,
     LandedState,
+    Latch,
     LinkCounters,
     LinkState,
     Pace,
     Reply,
     ReplyStatus,
     Telemetry,
+    is_ground_station_id,
 )
 from tcpf_gcs.agent.coordinator import Coordinator, LinkEmulator, LinkSettings
 from tcpf_gcs.agent.flightlog import FlightLog, FlightRow, format_setpoint_columns
@@ -141,6 +143,10 @@ _DIRECT = {
     CommandCode.DISARM: VehicleCommand.DISARM,
     CommandCode.TAKEOFF: VehicleCommand.TAKEOFF,
 }
+_AUTOMATION = frozenset(
+    {CommandCode.ARM, CommandCode.TAKEOFF, CommandCode.PREPARE, CommandCode.START, CommandCode.PACE}
+)
+"""What the operator latch refuses."""
 
 
 def _taken_up_rate(gamma_dot_neighbours: float) -> float:
@@ -170,6 +176,7 @@ class _PendingCommand:
     future: Future[Reply]
     ticket: CommandTicket | None = None
     then: Phase | None = None  # phase to enter when the ticket succeeds
+    sender: int = 0  # the ground station that sent it
 
 
 class Agent:
@@ -302,8 +309,14 @@ class Agent:
         self._v_enu = (math.nan, math.nan, math.nan)
         self._pd_enu = (math.nan, math.nan, math.nan)
         self._events: list[tuple[EventLevel, str]] = []
+        self.latch: Latch | None = None
+        """The fleet's operator latch as this agent knows it (None: never set; see
+        :class:`~tcpf_core.transport.wire.Latch`)."""
+        self._latch_inbox: collections.deque[Latch] = collections.deque()
+        self._latch_due = False
         transport.on(Coord, self._on_coord)
         transport.on(Pace, self._on_pace)
+        transport.on(Latch, self._on_latch)
         transport.serve_commands(vehicle_id, self._on_command)
         transport.declare_alive(vehicle_id)
 
@@ -328,8 +341,13 @@ class Agent:
     def _on_command(self, received: Any) -> Future[Reply]:
         """A GCS command (from a transport thread): queued, answered by a later tick."""
         fut: Future[Reply] = Future()
-        self._commands.append(_PendingCommand(received.body, fut))
+        self._commands.append(_PendingCommand(received.body, fut, sender=received.header.sender_id))
         return fut
+
+    def _on_latch(self, received: Any) -> None:
+        """A peer's operator latch (from a transport thread: only append to the inbox)."""
+        if received.header.sender_id != self.vehicle_id:
+            self._latch_inbox.append(received.body)
 
     # ------------------------------------------------------------------ time
 
@@ -385,6 +403,8 @@ class Agent:
         self._drain_inbox(now, wall_now, mission_t)
         if self._pace_inbox:
             self._drain_pace(wall_now)
+        if self._latch_inbox:
+            self._drain_latch()
         self._process_commands(st, mission_t)
         if self._airborne_at_boot is None and st is not None and link_ok:
             self._airborne_at_boot = st.armed and st.landed_state == int(LandedState.IN_AIR)
@@ -393,6 +413,7 @@ class Agent:
             and self.t0_ns is None
             and self.config.rejoin
             and (self._airborne_at_boot)
+            and not self.latched
         ):
             self._maybe_rejoin(st, now)
             mission_t = self.mission_time()
@@ -420,6 +441,12 @@ class Agent:
             self._publish_telemetry(st, link_ok, mission_t)
         if self._pace_due or self._tick % self._pace_every == 0:
             self._publish_pace(mission_t)
+            if self.latch is not None:
+                self._latch_due = True
+        if self._latch_due:
+            self._latch_due = False
+            assert self.latch is not None
+            self.transport.publish(self.vehicle_id, self.latch, mission_time_s=mission_t)
         if self._events:
             self._flush_events(mission_t)
         if self.log is not None:
@@ -579,6 +606,8 @@ class Agent:
     def _request_offboard(self, now: float, *, after_warmup: bool = True) -> bool:
         """Ask the autopilot for OFFBOARD unless a request is in flight or was made < 1 s ago
         (or, with ``after_warmup``, setpoints have streamed for less than the warm-up)."""
+        if self.latched:
+            return False  # the operator has the vehicle: no automation engages OFFBOARD
         t = self._offboard_ticket
         if (t is not None and not t.done) or now < self._offboard_retry_at:
             return False
@@ -833,6 +862,20 @@ class Agent:
     def _begin(self, p: _PendingCommand, st: VehicleState | None, mission_t: float) -> None:
         cmd = p.command
         code = cmd.code
+        if code is CommandCode.RELEASE:
+            self._begin_release(p, st, mission_t)
+            return
+        if code in _AUTOMATION and self.latched:
+            assert self.latch is not None
+            self._reply(
+                p,
+                ReplyStatus.REJECTED,
+                f"{cmd.describe()} refused: the operator latch is set ({self.latch.describe()}); "
+                "land every vehicle, then release it (tcpf-gcs release) or fly a new mission",
+            )
+            return
+        if code in _HANDOVER:
+            self._set_latch(code, p.sender, mission_t)
         if code in _DIRECT:
             arg = cmd.alt_m if code is CommandCode.TAKEOFF else math.nan
             p.ticket = self.link.submit(_DIRECT[code], arg if arg is not None else math.nan)
@@ -860,6 +903,77 @@ class Agent:
             self._begin_pace(p, mission_t)
         else:  # pragma: no cover - the wire layer validates codes
             self._reply(p, ReplyStatus.REJECTED, f"unsupported command {cmd.describe()}")
+
+    # ------------------------------------------------------------------ the operator latch
+
+    @property
+    def latched(self) -> bool:
+        """Whether the fleet's operator latch is set (no automation may engage)."""
+        return self.latch is not None and self.latch.is_set
+
+    def _set_latch(self, code: CommandCode, by: int, mission_t: float) -> None:
+        if not is_ground_station_id(by):
+            by = 65535  # not a ground station's id: the wire layer admits only those
+        latch = Latch(code, by, self.vehicle_id, max(1, self.clock.wall_ns()), mission_t)
+        self._take_latch(latch, own=True)
+
+    def _take_latch(self, latch: Latch, *, own: bool) -> None:
+        was = self.latched
+        self.latch = latch
+        self._latch_due = True
+        if latch.is_set and not was:
+            how = "" if own else " (a peer's)"
+            self._event(
+                EventLevel.WARNING,
+                f"operator latch set{how}: {latch.describe()}: no automation arms, takes off, "
+                "engages OFFBOARD or starts a mission until it is released",
+            )
+        elif was and not latch.is_set:
+            self._event(EventLevel.INFO, f"operator latch {latch.describe()}")
+
+    def _drain_latch(self) -> None:
+        """Take up a peer's latch if it is newer than ours (the newest operator action wins)."""
+        inbox = self._latch_inbox
+        while inbox:
+            latch = inbox.popleft()
+            mine = self.latch
+            if mine is None or latch.since_utc_ns > mine.since_utc_ns:
+                self._take_latch(latch, own=False)
+
+    def _begin_release(self, p: _PendingCommand, st: VehicleState | None, mission_t: float) -> None:
+        on_ground = st is not None and (
+            not st.armed or st.landed_state == int(LandedState.ON_GROUND)
+        )
+        if not on_ground:
+            where = (
+                "no telemetry"
+                if st is None
+                else f"landed state {LandedState(st.landed_state).name}"
+            )
+            self._reply(
+                p,
+                ReplyStatus.REJECTED,
+                f"RELEASE refused: the vehicle is not on the ground ({where}); land it first",
+            )
+            return
+        if not self.latched:
+            self._reply(p, ReplyStatus.OK, "no operator latch is set")
+            return
+        self._take_latch(
+            Latch(
+                CommandCode.RELEASE,
+                p.sender if is_ground_station_id(p.sender) else 65535,
+                self.vehicle_id,
+                max(1, self.clock.wall_ns()),
+                mission_t,
+            ),
+            own=True,
+        )
+        # On the ground after a LAND or RTL the autopilot stays in that mode, which refuses
+        # arming: back to its hold mode, so that a new mission can arm (the operator's release).
+        if st is not None and not st.armed:
+            self.link.submit(VehicleCommand.HOLD)
+        self._reply(p, ReplyStatus.OK, "operator latch released")
 
     def _begin_start(self, p: _PendingCommand, mission_t: float) -> None:
         t0 = p.command.t0_utc_ns
@@ -1006,6 +1120,7 @@ class Agent:
             neighbours_used=used,
             links=self.link_counters(),
             phase=self.phase,
+            latch=int(self.latch.code) if self.latched else 0,  # type: ignore[union-attr]
         )
         self.transport.publish(self.vehicle_id, telem, mission_time_s=mission_t)
 
@@ -1126,6 +1241,7 @@ class Agent:
                 for j, s in sorted(self.emulator.stats.items())
             },
             "controller": self.config.controller,
+            "latch": None if self.latch is None else self.latch.describe(),
             "pace": {
                 "knots_t_s": list(self.pace.knots_t_s),
                 "knots_rate": list(self.pace.knots_rate),

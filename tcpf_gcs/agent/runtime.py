@@ -38,12 +38,13 @@ __all__ = ["AgentHost", "LoopStats", "coord_receive_patterns"]
 
 def coord_receive_patterns(scenario: Scenario, vehicle_ids: list[int]) -> tuple[str, ...]:
     """Zenoh key patterns (relative to ``tcpf/<fleet>/``) an agent process must receive: the
-    γ of every in-neighbour of its vehicles over the whole schedule, and every vehicle's pace
-    profile (``*/pace``, 1 Hz each: what a restarted agent takes up), nothing else."""
+    γ of every in-neighbour of its vehicles over the whole schedule, every vehicle's pace
+    profile (``*/pace``, 1 Hz each: what a restarted agent takes up) and operator latch
+    (``*/latch``: fleet-wide), nothing else."""
     sources: set[int] = set()
     for v in vehicle_ids:
         sources |= scenario.schedule.in_neighbours[v]
-    return (*(f"{j}/coord" for j in sorted(sources)), "*/pace")
+    return (*(f"{j}/coord" for j in sorted(sources)), "*/pace", "*/latch")
 
 
 @dataclass

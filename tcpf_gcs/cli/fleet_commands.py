@@ -89,6 +89,12 @@ _SPECS = (
     CommandSpec("land", "land where the vehicles are", 3.0, "on the ground"),
     CommandSpec("rtl", "return to launch", 3.0, "on the ground"),
     CommandSpec("abort", "abort the mission: land every vehicle now", 2.0, "on the ground"),
+    CommandSpec(
+        "release",
+        "clear the fleet's operator latch (set by hold, land, rtl or abort): every vehicle "
+        "must be on the ground",
+        3.0,
+    ),
 )
 
 
@@ -272,6 +278,7 @@ def _build(
         "land": (Command.land, _on_ground),
         "rtl": (Command.rtl, _on_ground),
         "abort": (Command.abort, _on_ground),
+        "release": (Command.release, None),
     }
     make, done = simple[name]
     return make(), done, {}

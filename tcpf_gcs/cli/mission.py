@@ -41,7 +41,13 @@ from tcpf_gcs.cli.gcs_common import (
 )
 from tcpf_gcs.gcs.fleet_status import FleetWatch, WatchSettings, build_rows
 from tcpf_gcs.gcs.fleet_view import FleetView
-from tcpf_gcs.gcs.mission import MissionError, MissionOutcome, fleet_command, run_mission
+from tcpf_gcs.gcs.mission import (
+    MissionError,
+    MissionOutcome,
+    OperatorAbort,
+    fleet_command,
+    run_mission,
+)
 from tcpf_gcs.gcs.pacing import OnTimePacer
 
 __all__ = ["assumption3_verdict", "register"]
@@ -207,7 +213,9 @@ def _run(args: argparse.Namespace) -> int:
     standing = [f"flying a schedule that violates its claim: {verdict}"] if refused else []
     try:
         target = resolve_target(args, scenario)
-        session = open_session(target, receive=("*/telemetry", "*/event", "mission/event"))
+        session = open_session(
+            target, receive=("*/telemetry", "*/event", "*/latch", "mission/event")
+        )
     except Exception as exc:
         return handle_errors(exc)
     ids = list(scenario.vehicle_ids)
@@ -252,6 +260,9 @@ def _run(args: argparse.Namespace) -> int:
             pacer=pacer,
             clock=clock,
         )
+    except OperatorAbort as exc:
+        error = str(exc)
+        say(f"mission: {exc}; the vehicles are the operator's: nothing more is commanded")
     except MissionError as exc:
         error = str(exc)
         say(f"mission: failed: {exc}")

@@ -236,7 +236,7 @@ class FleetLauncher:
             self.fleet,
             settings,
             clock=self.clock.monotonic,
-            receive=("*/telemetry", "*/event", "mission/event"),
+            receive=("*/telemetry", "*/event", "*/latch", "mission/event"),
         )
         self.session.on(Telemetry, self._on_telemetry)
         self.session.on_join(lambda v: self._set_alive(v, True))

@@ -25,7 +25,7 @@ from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from tcpf_core.transport.wire import AgentPhase, LandedState, LinkState
+from tcpf_core.transport.wire import AgentPhase, CommandCode, LandedState, LinkState
 from tcpf_gcs.gcs.fleet_view import VehicleSnapshot
 
 __all__ = [
@@ -84,6 +84,9 @@ class VehicleRow:
     dropped_by_schedule: int
     dropped_by_loss: int
     stale: int
+    latch: str = ""
+    """The operator latch as its agent holds it: the operator command that set it (``ABORT``,
+    ``LAND``, ...), ``""`` when none is set."""
 
     @classmethod
     def unheard(cls, vehicle_id: int, alive: bool) -> VehicleRow:
@@ -197,6 +200,7 @@ def build_rows(
                 dropped_by_schedule=sched,
                 dropped_by_loss=loss,
                 stale=stale,
+                latch=CommandCode(t.latch).name if t.latch else "",
             )
         )
     return rows

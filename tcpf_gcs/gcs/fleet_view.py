@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from tcpf_core.transport.wire import Event, Telemetry
+from tcpf_core.transport.wire import Event, Latch, Telemetry
 
 __all__ = ["EventRecord", "FleetView", "VehicleSnapshot"]
 
@@ -77,14 +77,34 @@ class FleetView:
             self._csv = csv.writer(self._csv_file)
             if new:
                 self._csv.writerow(["received_s", "sender", "mission_time_s", "level", "text"])
+        self._latch: Latch | None = None
         session.on(Telemetry, self._on_telemetry)
         session.on(Event, self._on_event)
+        session.on(Latch, self._on_latch)
 
     def _on_telemetry(self, rx: Any) -> None:
         h = rx.header
         snap = VehicleSnapshot(h.sender_id, rx.body, self._clock(), h.mission_time_s)
         with self._lock:
             self._latest[h.sender_id] = snap
+
+    def _on_latch(self, rx: Any) -> None:
+        latch = rx.body
+        with self._lock:
+            if self._latch is None or latch.since_utc_ns > self._latch.since_utc_ns:
+                self._latch = latch
+
+    def latch(self) -> Latch | None:
+        """The newest operator latch the agents published (set or released; None: none
+        heard). Whether one is set *now* is in every vehicle's telemetry (``latch``)."""
+        with self._lock:
+            return self._latch
+
+    def latched(self) -> dict[int, int]:
+        """``{vehicle: operator command code}`` of the vehicles whose telemetry says the
+        operator latch is set."""
+        with self._lock:
+            return {v: s.telemetry.latch for v, s in self._latest.items() if s.telemetry.latch}
 
     def _on_event(self, rx: Any) -> None:
         h = rx.header

@@ -16,8 +16,10 @@ from typing import Any
 from tcpf_core.clock import SystemClock, WaitClock
 from tcpf_core.scenario import Scenario
 from tcpf_core.transport.wire import (
+    OPERATOR_CODES,
     AgentPhase,
     Command,
+    CommandCode,
     EventLevel,
     LandedState,
     Reply,
@@ -26,13 +28,85 @@ from tcpf_core.transport.wire import (
 from tcpf_gcs.gcs.fleet_view import FleetView, VehicleSnapshot
 from tcpf_gcs.gcs.pacing import GammaSample, OnTimePacer
 
-__all__ = ["MissionError", "MissionOutcome", "fleet_command", "run_mission", "start_points_enu"]
+__all__ = [
+    "MissionError",
+    "MissionOutcome",
+    "OperatorAbort",
+    "fleet_command",
+    "run_mission",
+    "start_points_enu",
+]
 
 Progress = Callable[[str], None]
 
 
 class MissionError(RuntimeError):
     """A mission step failed; the message names the vehicles and what they said."""
+
+
+class OperatorAbort(MissionError):
+    """An operator's HOLD, LAND, RTL or ABORT (from any ground station) set the fleet's latch
+    while the mission was under way: the sequencer stopped and commands nothing more."""
+
+
+class _LatchGuard:
+    """The sequencer's clock: the fleet's, with the operator latch checked at every look at
+    the fleet (each poll or tick of a wait) until the sequencer itself lands or holds."""
+
+    def __init__(self, clock: WaitClock, view: FleetView, ids: list[int]) -> None:
+        self.clock = clock
+        self.view = view
+        self.ids = ids
+        self.active = True
+        self.step = "preflight"
+        self.query_slack_s = float(getattr(clock, "query_slack_s", 0.0))
+
+    def check(self) -> None:
+        if not self.active:
+            return
+        latched = {v: c for v, c in self.view.latched().items() if v in self.ids}
+        if not latched:
+            return
+        latch = self.view.latch()
+        snap = self.view.snapshot()
+        times = [snap[v].mission_time_s for v in self.ids if v in snap]
+        mt = (
+            latch.mission_time_s
+            if latch is not None and latch.is_set and not math.isnan(latch.mission_time_s)
+            else max((t for t in times if not math.isnan(t)), default=math.nan)
+        )
+        when = (
+            f"during {self.step}, before mission time 0"
+            if math.isnan(mt)
+            else f"at mission time {mt:.2f} s"
+        )
+        who = (
+            latch.describe()
+            if latch is not None and latch.is_set
+            else ", ".join(
+                f"vehicle {v}: {CommandCode(c).name}" for v, c in sorted(latched.items())
+            )
+        )
+        raise OperatorAbort(f"aborted by the operator {when} ({who})")
+
+    def monotonic(self) -> float:
+        return self.clock.monotonic()
+
+    def wall_ns(self) -> int:
+        return self.clock.wall_ns()
+
+    def sleep_until(self, t_monotonic_s: float) -> None:
+        self.wait_until(lambda: False, t_monotonic_s - self.monotonic())
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+        def checked() -> bool:
+            self.check()
+            return done()
+
+        return self.clock.wait_until(checked, timeout_s, poll_s)
+
+    def sleep(self, duration_s: float) -> None:
+        self.wait_until(lambda: False, duration_s)
 
 
 @dataclass
@@ -120,6 +194,7 @@ def run_mission(
     fly_for_s: float | None = None,
     clock: WaitClock | None = None,
     pacer: OnTimePacer | None = None,
+    watch_until_s: float | None = None,
     settle_m: float | None = 0.05,
     settle_m_s: float = 0.05,
     settle_timeout_s: float = 30.0,
@@ -133,10 +208,21 @@ def run_mission(
     ``clock`` is the fleet's (default the wall clock): every wait and mission time 0 are in
     its time. After PREPARE, mission time 0 is announced only once every vehicle has settled
     within ``settle_m`` and ``settle_m_s`` of its start point (None: as soon as all are READY),
-    for at most ``settle_timeout_s`` (then with a warning).
+    for at most ``settle_timeout_s`` (then with a warning). ``fly_for_s``: HOLD at that mission
+    time, arrived or not; ``watch_until_s``: stop watching then, commanding nothing (the
+    arrivals so far are in the outcome).
+
+    The operator always wins: before anything, an operator latch (:class:`~tcpf_core.
+    transport.wire.Latch`) is released if every vehicle is on the ground, else the mission is
+    refused; from then on, an operator's HOLD, LAND, RTL or ABORT from any ground station stops
+    the sequence at once (:class:`OperatorAbort`) and nothing more is commanded. A fleet that is
+    already airborne (the lockstep harness) is not armed nor taken off.
 
     Raises
     ------
+    OperatorAbort
+        "aborted by the operator at mission time X s (...)": the latch was set during the
+        mission.
     MissionError
         When a vehicle refuses a step or does not complete it in time (the fleet is then
         commanded to HOLD, so nothing keeps flying a half-started mission).
@@ -144,13 +230,49 @@ def run_mission(
     ids = list(scenario.vehicle_ids)
     out = MissionOutcome()
     t_f = scenario.mission.t_f_s
-    clk: WaitClock = clock if clock is not None else SystemClock()
+    guard = _LatchGuard(clock if clock is not None else SystemClock(), view, ids)
+    clk: WaitClock = guard
 
     def command(cmd: Command, timeout_s: float) -> dict[int, Reply]:
+        if cmd.code in OPERATOR_CODES:
+            guard.active = False  # what follows latches the fleet by the sequencer's own hand
         return fleet_command(session, clk, ids, cmd, timeout_s)
+
+    def preflight() -> bool:
+        """Every vehicle heard; an operator latch released if every vehicle is on the
+        ground (else refused); True if the fleet is already airborne (lockstep: no arm, no
+        takeoff)."""
+        guard.active = False
+        _wait(clk, view, ids, lambda _t: True, 10.0, "telemetry")
+        snap = view.snapshot()
+        latched = sorted(v for v in ids if snap[v].telemetry.latch)
+        if latched:
+            latch = view.latch()
+            what = latch.describe() if latch is not None and latch.is_set else "set"
+            up = sorted(
+                v
+                for v in ids
+                if snap[v].telemetry.armed
+                or snap[v].telemetry.landed_state != LandedState.ON_GROUND
+            )
+            if up:
+                raise MissionError(
+                    f"the operator latch is set ({what}) and vehicle(s) {up} are not on the "
+                    "ground: land them, then fly again"
+                )
+            _check(command(Command.release(), 3.0), "RELEASE")
+            view.record(EventLevel.INFO, f"GCS: operator latch ({what}) released by mission run")
+            progress(f"operator latch ({what}) released: every vehicle is on the ground")
+            _wait(clk, view, ids, lambda t: t.latch == 0, 5.0, "operator latch released")
+        guard.active = True
+        return all(
+            snap[v].telemetry.armed and snap[v].telemetry.landed_state == LandedState.IN_AIR
+            for v in ids
+        )
 
     def step(name: str, fn: Callable[[], None]) -> None:
         t = time.monotonic()
+        guard.step = name
         progress(name)
         view.record(EventLevel.INFO, f"GCS: {name}")
         fn()
@@ -248,9 +370,10 @@ def run_mission(
                     f"vehicle(s) {gone} left the mission before arriving (handed over to the "
                     "autopilot: a mode change, a failsafe or a command of another ground station)"
                 )
-            if fly_for_s is not None:
+            stop_at = fly_for_s if fly_for_s is not None else watch_until_s
+            if stop_at is not None:
                 now_mt = max((snap[v].mission_time_s for v in ids if v in snap), default=-1.0)
-                if now_mt >= fly_for_s:
+                if now_mt >= stop_at:
                     return True
             if pacer is not None:
                 pace(snap)
@@ -301,8 +424,11 @@ def run_mission(
         progress(text)
 
     try:
-        step("arm", arm)
-        step("takeoff", takeoff)
+        if preflight():
+            progress("already airborne: no arm, no takeoff")
+        else:
+            step("arm", arm)
+            step("takeoff", takeoff)
         step("prepare", prepare)
         step("start", start)
         step("fly", fly)
@@ -312,6 +438,9 @@ def run_mission(
         clk.sleep(hold_after_s)
         if land:
             step("land", lambda: _check(command(Command.land(), 3.0), "LAND"))
+    except OperatorAbort as exc:
+        view.record(EventLevel.WARNING, f"GCS: {exc}")  # the operator has the fleet
+        raise
     except MissionError as exc:
         view.record(EventLevel.ERROR, f"GCS: {exc}")
         command(Command.hold(), 2.0)

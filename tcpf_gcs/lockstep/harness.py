@@ -29,7 +29,7 @@ import math
 import shutil
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,12 +40,22 @@ from sim_vehicles.vehicle import SimVehicle
 from tcpf_core.clock import SimClock
 from tcpf_core.frames import FrameMap
 from tcpf_core.scenario import Scenario
-from tcpf_core.transport.wire import Command, Event, Reply
-from tcpf_gcs.agent.agent import Agent, Phase
+from tcpf_core.transport.fleetclock.protocol import STRIDE_OF_ROLE
+from tcpf_core.transport.wire import Command, Event, Reply, ReplyStatus
+from tcpf_gcs.agent.agent import Agent
 from tcpf_gcs.agent.flightlog import FlightLog
+from tcpf_gcs.gcs.fleet_view import FleetView
+from tcpf_gcs.gcs.mission import run_mission
 from tcpf_gcs.lockstep.direct_link import DirectLink
 
-__all__ = ["InProcessBus", "LockstepHarness", "LockstepResult", "RoundTiming", "run_lockstep"]
+__all__ = [
+    "InProcessBus",
+    "LockstepClock",
+    "LockstepHarness",
+    "LockstepResult",
+    "RoundTiming",
+    "run_lockstep",
+]
 
 
 class _Header(NamedTuple):
@@ -121,15 +131,49 @@ class InProcessBus:
     def declare_alive(self, sender_id: int) -> None:
         self.alive.add(sender_id)
 
-    def command(self, vehicle_id: int, cmd: Command) -> Future[Reply]:
-        """Send ``cmd`` to one agent; its reply arrives in a later tick."""
-        rx = _Received(_Header(0, math.nan), cmd, self._clock.monotonic())
+    ground_station_id = 256
+    """The sender id of the harness's commands (the lowest ground-station id)."""
+
+    def command(self, vehicle_id: int, cmd: Command, *, sender: int | None = None) -> Future[Reply]:
+        """Send ``cmd`` to one agent (as ground station ``sender``, default
+        :attr:`ground_station_id`); its reply arrives in a later tick."""
+        gs = self.ground_station_id if sender is None else sender
+        rx = _Received(_Header(gs, math.nan), cmd, self._clock.monotonic())
         result = self._servers[vehicle_id](rx)
         if isinstance(result, Future):
             return result
         fut: Future[Reply] = Future()
         fut.set_result(result)
         return fut
+
+    def command_async(
+        self, targets: Iterable[int], cmd: Command, *, timeout_s: float = 2.0, **_: object
+    ) -> Future[dict[int, Reply]]:
+        """:meth:`command` to every vehicle of ``targets``: a Future of all the replies (what
+        the mission sequencer sends through a FleetSession; a vehicle with no agent is
+        UNKNOWN_VEHICLE)."""
+        ids = sorted(set(targets))
+        out: Future[dict[int, Reply]] = Future()
+        replies: dict[int, Reply] = {}
+        futures: dict[int, Future[Reply]] = {}
+        for v in ids:
+            if v in self._servers:
+                futures[v] = self.command(v, cmd)
+            else:
+                replies[v] = Reply(
+                    ReplyStatus.UNKNOWN_VEHICLE, cmd.code, f"vehicle {v}: no agent of that vehicle"
+                )
+
+        def one_done(v: int, f: Future[Reply]) -> None:
+            replies[v] = f.result()
+            if len(replies) == len(ids) and not out.done():
+                out.set_result({k: replies[k] for k in ids})
+
+        for v, f in futures.items():
+            f.add_done_callback(lambda f, v=v: one_done(v, f))
+        if not futures:
+            out.set_result({k: replies[k] for k in ids})
+        return out
 
 
 @dataclass
@@ -194,6 +238,7 @@ class LockstepHarness:
         physics_hz: float = 400.0,
         *,
         keep_rounds: bool = False,
+        on_ground: bool = False,
     ) -> None:
         if not scenario.has_trajectories:
             raise ValueError(f"{scenario.source}: every vehicle needs a trajectory to fly")
@@ -222,7 +267,10 @@ class LockstepHarness:
             )
             agent_probe_start = _start_enu(scenario, vid)
             ned = FrameMap(origin, v.ekf_origin).point_to_ned(agent_probe_start)
-            v.reset_hovering(ned, yaw_rad=math.radians(cfg.yaw_deg), mode=FlightMode.AUTO_LOITER)
+            if not on_ground:  # else: disarmed where it boots, as in SITL
+                v.reset_hovering(
+                    ned, yaw_rad=math.radians(cfg.yaw_deg), mode=FlightMode.AUTO_LOITER
+                )
             self.vehicles[vid] = v
             self.start_agent(vid)
         self._k = 0
@@ -304,6 +352,46 @@ class LockstepHarness:
             a.close()
 
 
+class LockstepClock:
+    """The harness's :class:`~tcpf_core.clock.WaitClock`: waiting is stepping the fleet, one
+    round (an agent period) at a time, so the mission sequencer (:func:`~tcpf_gcs.gcs.
+    mission.run_mission`) runs here as it does over Zenoh. ``after_round``, when set, is called
+    after every round."""
+
+    def __init__(self, harness: LockstepHarness) -> None:
+        self.harness = harness
+        self.after_round: Callable[[], None] | None = None
+
+    def monotonic(self) -> float:
+        return self.harness.clock.monotonic()
+
+    def wall_ns(self) -> int:
+        return self.harness.clock.wall_ns()
+
+    def sleep_until(self, t_monotonic_s: float) -> None:
+        self.wait_until(lambda: False, t_monotonic_s - self.monotonic())
+
+    stride = STRIDE_OF_ROLE["gcs"]
+    """Rounds between two looks of a waiting sequencer at the fleet: a ground station on the
+    fleet clock follows every tenth tick, and so does the harness's, so that both harnesses
+    make the same decisions at the same instants."""
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+        end = self.monotonic() + timeout_s
+        h = self.harness
+        while not done():
+            if self.monotonic() >= end:
+                return False
+            for _ in range(self.stride):
+                h.step_round()
+                if self.after_round is not None:
+                    self.after_round()
+        return True
+
+    def sleep(self, duration_s: float) -> None:
+        self.wait_until(lambda: False, duration_s)
+
+
 def _start_enu(scenario: Scenario, vid: int) -> tuple[float, float, float]:
     p0 = scenario.trajectory(vid).control_points_enu_m[0]
     off = scenario.vehicle(vid).initial_offset_enu_m
@@ -346,35 +434,40 @@ def run_lockstep(
         shutil.rmtree(out / "vehicles", ignore_errors=True)  # logs of an earlier run there
         (out / "scenario.toml").write_text(scenario.to_toml(), encoding="utf-8")
     h = LockstepHarness(scenario, out, physics_hz, keep_rounds=keep_rounds)
+    t_f = scenario.mission.t_f_s
+    limit = max_mission_s if max_mission_s is not None else 1.5 * t_f
+    clock = LockstepClock(h)
+    view = FleetView(h.bus, clock.monotonic)
+    agents = h.agents.values()
+
+    def started(step: str) -> None:  # the sequencer's progress: START was accepted
+        if step == "fly" and on_round is not None:
+            clock.after_round = lambda: on_round(h)
+
     try:
-        replies = h.command_all(Command.prepare, timeout_s=10.0)
-        bad = {v: r.message for v, r in replies.items() if not r.ok}
-        if bad:
-            raise RuntimeError(f"PREPARE failed: {bad}")
-        h.run_until(
-            lambda: all(a.phase == Phase.READY for a in h.agents.values()),
-            30.0,
-            "every vehicle at its start point",
+        # The one mission sequencer, as over Zenoh: the fleet hovers at its start points
+        # already (no arm, no takeoff), PREPARE, settle, START, every arrival.
+        mission = run_mission(
+            h.bus,
+            scenario,
+            view,
+            clock=clock,
+            progress=started,
+            start_lead_s=start_lead_s,
+            land=False,
+            hold_after_s=0.0,
+            watch_until_s=limit,
         )
-        t0 = h.clock.wall_ns() + round(start_lead_s * 1e9)
-        replies = h.command_all(lambda: Command.start(t0), timeout_s=2.0)
-        bad = {v: r.message for v, r in replies.items() if not r.ok}
-        if bad:
-            raise RuntimeError(f"START failed: {bad}")
-        t_f = scenario.mission.t_f_s
-        limit = max_mission_s if max_mission_s is not None else 1.5 * t_f
-        agents = h.agents.values()
+        t0 = mission.t0_utc_ns
 
         def finished() -> bool:
-            if on_round is not None:
-                on_round(h)
             mt = next(iter(agents)).mission_time()
             if mt >= limit:
                 return True
             arr = [a.arrival_mission_s for a in agents]
             return all(t is not None for t in arr) and mt >= max(arr) + margin_s  # type: ignore[type-var]
 
-        h.run_until(finished, limit + start_lead_s + margin_s + 1.0, "the mission")
+        clock.wait_until(finished, limit + start_lead_s + margin_s + 1.0)
     finally:
         h.close()
     result = LockstepResult(

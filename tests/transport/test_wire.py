@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import binascii
 import math
+import re
 import struct
 
 import pytest
@@ -338,7 +339,8 @@ TELEM_OK = encode(
         (patched(TELEM_OK, HEADER_SIZE + 1, "<B", 2), "Telemetry.armed"),
         (patched(TELEM_OK, HEADER_SIZE + 2, "<B", 5), "Telemetry.landed_state"),
         (patched(TELEM_OK, HEADER_SIZE + 5, "<B", 6), "Telemetry.phase"),
-        (patched(TELEM_OK, HEADER_SIZE + 6, "<B", 1), "Telemetry.reserved"),
+        (patched(TELEM_OK, HEADER_SIZE + 6, "<B", 1), "Telemetry.latch"),
+        (patched(TELEM_OK, HEADER_SIZE + 7, "<B", 1), "Telemetry.reserved"),
         (patched(TELEM_OK, HEADER_SIZE + 12, "<f", 100.5), "Telemetry.battery_pct"),
         (patched(TELEM_OK, HEADER_SIZE + 64, "<d", math.inf), "Telemetry.gamma"),
         (patched(TELEM_OK, HEADER_SIZE + 96, "<B", 0), "LinkCounters.neighbour_id"),
@@ -403,20 +405,23 @@ def test_body_length_errors(payload: bytes, error: type[WireError]) -> None:
         decode(payload)
 
 
+TELEM_FIELDS: dict[str, object] = dict(
+    link_state=LinkState.OK,
+    custom_mode=0,
+    armed=False,
+    landed_state=LandedState.ON_GROUND,
+    battery_pct=math.nan,
+    position_enu_m=(0.0,) * 3,
+    velocity_enu_m_s=(0.0,) * 3,
+    gamma=0.0,
+    gamma_dot=1.0,
+    e_pf_m=0.0,
+    alpha_bar=0.0,
+)
+
+
 def test_telemetry_lists_must_be_strictly_increasing() -> None:
-    base = dict(
-        link_state=LinkState.OK,
-        custom_mode=0,
-        armed=False,
-        landed_state=LandedState.ON_GROUND,
-        battery_pct=math.nan,
-        position_enu_m=(0.0,) * 3,
-        velocity_enu_m_s=(0.0,) * 3,
-        gamma=0.0,
-        gamma_dot=1.0,
-        e_pf_m=0.0,
-        alpha_bar=0.0,
-    )
+    base = TELEM_FIELDS
     with pytest.raises(BadFieldError, match="neighbours_used"):
         Telemetry(**base, neighbours_used=(3, 3))
     with pytest.raises(BadFieldError, match="links"):
@@ -624,3 +629,29 @@ def test_replay_guard_accepts_exactly_the_lexicographic_records(events) -> None:
         assert accepted == expected
         if expected:
             best[stream] = (epoch, seq)
+
+
+def test_latch_round_trip_and_validation() -> None:
+    from tcpf_core.transport.wire import Latch
+
+    h = Header(1, 3, 5, 1, 7.25)
+    latch = Latch(CommandCode.ABORT, 4242, 3, 1_800_000_000_000_000_000, 7.25)
+    env = decode(encode(h, latch))
+    assert env.body == latch and env.body.is_set
+    assert env.body.describe() == "ABORT by ground station 4242 to vehicle 3 at mission time 7.25 s"
+    released = Latch(CommandCode.RELEASE, 300, 1, 5)
+    assert not released.is_set and "released" in released.describe()
+    assert math.isnan(decode(encode(h, released)).body.mission_time_s)
+    for bad, field in (
+        (dict(code=CommandCode.ARM), "Latch.code"),
+        (dict(by=7), "Latch.by"),
+        (dict(vehicle_id=0), "Latch.vehicle_id"),
+        (dict(since_utc_ns=0), "Latch.since_utc_ns"),
+    ):
+        args = dict(code=CommandCode.HOLD, by=300, vehicle_id=1, since_utc_ns=5) | bad
+        with pytest.raises(BadFieldError, match=re.escape(field)):
+            Latch(**args)  # type: ignore[arg-type]
+    t = Telemetry(**{**TELEM_FIELDS, "latch": int(CommandCode.LAND)})
+    assert decode(encode(h, t)).body.latch == CommandCode.LAND
+    with pytest.raises(BadFieldError, match=r"Telemetry\.latch"):
+        Telemetry(**{**TELEM_FIELDS, "latch": int(CommandCode.ARM)})
