@@ -36,6 +36,7 @@ from sim_vehicles.mavlink_endpoint import (
 )
 from sim_vehicles.runner import VehicleHost
 from sim_vehicles.vehicle import SimVehicle
+from tcpf_core.cli_help import CliParser, add_version
 from tcpf_core.config import ConfigError
 from tcpf_core.ports import PortPlan
 from tcpf_core.realtime import add_rt_priority_argument, apply_rt_priority
@@ -60,10 +61,8 @@ def _param(text: str) -> tuple[str, float]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
-    p = argparse.ArgumentParser(
-        prog=PREFIX,
-        description="Simulated quadrotor(s) speaking MAVLink 2 over UDP like PX4 SITL.",
-    )
+    p = CliParser(prog=PREFIX, description=__doc__)
+    add_version(p, PREFIX)
     p.add_argument("--instance", type=int, required=True, help="PX4 SITL instance i (sysid i+1)")
     p.add_argument("--count", type=int, default=1, help="co-host instances i..i+N-1 (default 1)")
     p.add_argument(
@@ -123,7 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="--clock sim: bound on waiting for the agents' datagrams of a phase (default 10)",
     )
-    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument(
+        "--log-level",
+        default="WARNING",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="what to log on stderr (default WARNING)",
+    )
     add_rt_priority_argument(p, "the simulation loop")
     return p
 

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from tcpf_core.cli_help import CliParser, add_version
 from tcpf_core.clock import SystemClock
 from tcpf_core.config import ConfigError
 from tcpf_core.ports import PortInUseError, PortPlan
@@ -34,7 +35,8 @@ __all__ = ["main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="tcpf-agent", description=__doc__.split("\n\n")[0])
+    p = CliParser(prog="tcpf-agent", description=__doc__)
+    add_version(p, "tcpf-agent")
     p.add_argument("--scenario", required=True, help="scenario TOML file")
     p.add_argument(
         "--vehicle",

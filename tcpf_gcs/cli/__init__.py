@@ -12,6 +12,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from tcpf_core.cli_help import CliParser, add_version
 from tcpf_core.config import ConfigError
 
 __all__ = ["main"]
@@ -37,10 +38,11 @@ _COMMANDS = (
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command registered."""
-    parser = argparse.ArgumentParser(
+    parser = CliParser(
         prog="tcpf-gcs",
         description="Ground station and tools for time-coordinated path following (tcpf).",
     )
+    add_version(parser, "tcpf-gcs")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in _COMMANDS:
         module = importlib.import_module(f"tcpf_gcs.cli.{name}")

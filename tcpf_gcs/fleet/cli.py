@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from tcpf_core.cli_help import CliParser, add_version
 from tcpf_core.config import ConfigError
 from tcpf_core.ports import PortInUseError
 from tcpf_core.realtime import RealtimeError, add_rt_priority_argument, set_thread_fifo
@@ -42,10 +43,11 @@ STATE_DIR = Path("out/fleet")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="tcpf-fleet", description=__doc__.split("\n\n")[0])
+    p = CliParser(prog="tcpf-fleet", description=__doc__)
+    add_version(p, "tcpf-fleet")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     up = sub.add_parser("up", help="launch the fleet of a scenario and supervise it")
-    up.add_argument("scenario")
+    up.add_argument("scenario", help="scenario TOML file (with trajectories)")
     up.add_argument("--cohost", action="store_true", help="one simulator and one agent process")
     up.add_argument(
         "--cohost-sims",
@@ -58,10 +60,19 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="URL",
         help="attach agents to running vehicles (one MAVLink URL per vehicle)",
     )
-    up.add_argument("--port-offset", type=int, default=0)
+    up.add_argument(
+        "--port-offset",
+        type=int,
+        default=0,
+        help="shift every port of the fleet by K (several fleets on one host; default 0)",
+    )
     up.add_argument("--run-dir", help="default out/runs/<fleet>-sitl-<time>")
     up.add_argument("--restart", action="store_true", help="restart children that exit")
-    up.add_argument("--signing-key-file", type=Path)
+    up.add_argument(
+        "--signing-key-file",
+        type=Path,
+        help="MAVLink 2 signing key (64 hex digits) shared by the simulators and agents",
+    )
     up.add_argument(
         "--zenoh-credentials-file",
         type=Path,
@@ -69,7 +80,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     up.add_argument("--zenoh-user", help="the agents' Zenoh user (with --zenoh-password-file)")
     up.add_argument("--zenoh-password-file", type=Path, help="file holding that user's password")
-    up.add_argument("--state-dir", type=Path, default=STATE_DIR)
+    up.add_argument(
+        "--state-dir",
+        type=Path,
+        default=STATE_DIR,
+        help=f"where the running fleet is recorded for `down` (default {STATE_DIR})",
+    )
     up.add_argument(
         "--clock",
         choices=("wall", "sim"),
@@ -94,8 +110,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_rt_priority_argument(up, "the agents and the router (the simulators at N - 10, at least 1)")
     down = sub.add_parser("down", help="stop a fleet started with `tcpf-fleet up`")
     down.add_argument("fleet", help="fleet name, or the scenario file it was started from")
-    down.add_argument("--state-dir", type=Path, default=STATE_DIR)
-    down.add_argument("--timeout-s", type=float, default=15.0)
+    down.add_argument(
+        "--state-dir",
+        type=Path,
+        default=STATE_DIR,
+        help=f"where `up` recorded the fleet (default {STATE_DIR})",
+    )
+    down.add_argument(
+        "--timeout-s",
+        type=float,
+        default=15.0,
+        help="bound on the launcher taking the fleet down (default 15 s)",
+    )
     router = sub.add_parser("router", help="host a Zenoh router for fleets across hosts")
     router.add_argument(
         "--listen",
