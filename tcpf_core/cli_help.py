@@ -49,8 +49,9 @@ class _PlainFormatter(argparse.HelpFormatter):
                 out.append("\n".join(indent + line for line in lines))  # a literal block
             else:
                 joined = " ".join(line.strip() for line in lines)
-                out.append(textwrap.fill(joined, width, initial_indent=indent,
-                                         subsequent_indent=indent))
+                out.append(
+                    textwrap.fill(joined, width, initial_indent=indent, subsequent_indent=indent)
+                )
         return "\n\n".join(out)
 
     def _split_lines(self, text: str, width: int) -> list[str]:

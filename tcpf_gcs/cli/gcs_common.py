@@ -29,6 +29,7 @@ from rich.table import Table
 from tcpf_core.config import ConfigError
 from tcpf_core.ports import PortPlan
 from tcpf_core.scenario import Scenario, load_scenario
+from tcpf_core.theory.assumption3 import Assumption3Result, check_assumption3
 from tcpf_core.transport.wire import Reply, ReplyStatus, check_fleet_name
 from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL
 from tcpf_gcs.gcs.fleet_status import VehicleRow
@@ -38,6 +39,7 @@ __all__ = [
     "FleetTarget",
     "FleetUnreachable",
     "add_fleet_options",
+    "assumption3_verdict",
     "console_for",
     "fleet_clock",
     "fleet_table",
@@ -203,6 +205,35 @@ def open_session(target: FleetTarget, receive: tuple[str, ...] = ()) -> Any:
             f"cannot reach fleet {target.fleet!r} at {target.where}: {exc}. Is the fleet up "
             "(`tcpf-fleet up SCENARIO`), and is --port-offset the one it was started with?"
         ) from None
+
+
+def assumption3_verdict(scenario: Scenario) -> tuple[Assumption3Result | None, str]:
+    """Check Assumption 3 for the scenario's claimed (T, δ): ``(result, explanation)``.
+
+    ``result`` is None when the scenario claims no (T, δ) (nothing to check).
+    """
+    net = scenario.network
+    if net.T_s is None or net.delta_s is None:
+        return None, "the scenario claims no (T, δ) in [network]: Assumption 3 not checked"
+    res = check_assumption3(scenario.schedule, net.T_s, net.delta_s)
+    claim = f"T = {float(net.T_s):g} s, δ = {float(net.delta_s):g} s"
+    if res.holds:
+        return res, (
+            f"Assumption 3 holds for {claim} (largest δ for this T: {float(res.delta_star_s):g} s)"
+        )
+    text = f"Assumption 3 does NOT hold for {claim}"
+    w = res.counterexample
+    if res.first_failing_interval_s is not None:
+        a, b = res.first_failing_interval_s
+        text += f": every window [t, t + T] with t in ({float(a):g}, {float(b):g}) s"
+    if w is not None:
+        text += (
+            f" has no δ-spanning tree (the best root, vehicle {w.root}, cannot reach vehicle(s) "
+            f"{', '.join(map(str, w.unreachable))} along edges with ∫A ≥ δ; e.g. t = "
+            f"{float(w.window_start_s):g} s)"
+        )
+    text += f"; the largest δ for this T is {float(res.delta_star_s):g} s"
+    return res, text
 
 
 def fleet_clock(session: Any, *, participate: bool = False) -> Any:

@@ -26,12 +26,12 @@ from collections.abc import Callable
 from typing import Any
 
 from tcpf_core.scenario import Scenario, load_scenario
-from tcpf_core.theory.assumption3 import Assumption3Result, check_assumption3
 from tcpf_core.transport.wire import Command, EventLevel
 from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
 from tcpf_gcs.cli.gcs_common import (
     BadInput,
     add_fleet_options,
+    assumption3_verdict,
     fleet_clock,
     handle_errors,
     open_session,
@@ -50,7 +50,7 @@ from tcpf_gcs.gcs.mission import (
 )
 from tcpf_gcs.gcs.pacing import OnTimePacer
 
-__all__ = ["assumption3_verdict", "register"]
+__all__ = ["register"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -89,35 +89,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_fleet_options(r, vehicles=False, timeout_s=10.0, scenario=False)
     r.set_defaults(handler=_run)
-
-
-def assumption3_verdict(scenario: Scenario) -> tuple[Assumption3Result | None, str]:
-    """Check Assumption 3 for the scenario's claimed (T, δ): ``(result, explanation)``.
-
-    ``result`` is None when the scenario claims no (T, δ) (nothing to check).
-    """
-    net = scenario.network
-    if net.T_s is None or net.delta_s is None:
-        return None, "the scenario claims no (T, δ) in [network]: Assumption 3 not checked"
-    res = check_assumption3(scenario.schedule, net.T_s, net.delta_s)
-    claim = f"T = {float(net.T_s):g} s, δ = {float(net.delta_s):g} s"
-    if res.holds:
-        return res, (
-            f"Assumption 3 holds for {claim} (largest δ for this T: {float(res.delta_star_s):g} s)"
-        )
-    text = f"Assumption 3 does NOT hold for {claim}"
-    w = res.counterexample
-    if res.first_failing_interval_s is not None:
-        a, b = res.first_failing_interval_s
-        text += f": every window [t, t + T] with t in ({float(a):g}, {float(b):g}) s"
-    if w is not None:
-        text += (
-            f" has no δ-spanning tree (the best root, vehicle {w.root}, cannot reach vehicle(s) "
-            f"{', '.join(map(str, w.unreachable))} along edges with ∫A ≥ δ; e.g. t = "
-            f"{float(w.window_start_s):g} s)"
-        )
-    text += f"; the largest δ for this T is {float(res.delta_star_s):g} s"
-    return res, text
 
 
 class _Watcher:

@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from tcpf_core.scenario import load_scenario, reference_markdown
-from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_OK
+from tcpf_gcs.cli import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
+from tcpf_gcs.cli.gcs_common import assumption3_verdict
 
 __all__ = ["register"]
 
@@ -16,7 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Install ``scenario check`` and ``scenario keys``."""
     p = sub.add_parser("scenario", help="validate scenario files, document their keys")
     ssub = p.add_subparsers(dest="scenario_command", metavar="ACTION", required=True)
-    c = ssub.add_parser("check", help="load and validate a scenario; exit 2 with the error")
+    c = ssub.add_parser(
+        "check",
+        help="load and validate a scenario and check its schedule against Assumption 3 for "
+        "the (T, δ) it claims; exit 2 with the error, 1 if the schedule violates its claim",
+    )
     c.add_argument("scenario", help="scenario TOML file")
     c.set_defaults(handler=_check)
     k = ssub.add_parser("keys", help="print the Markdown reference of every scenario key")
@@ -35,7 +40,9 @@ def _check(args: argparse.Namespace) -> int:
         f"t_f = {sc.mission.t_f_s} s, {len(sched.slots)} slots ({sc.network.mode}, period "
         f"{float(sched.period_s):g} s), {flying}"
     )
-    return EXIT_OK
+    result, verdict = assumption3_verdict(sc)
+    print(f"{sc.source}: {verdict}")
+    return EXIT_FAIL if result is not None and not result.holds else EXIT_OK
 
 
 BEGIN = "<!-- BEGIN GENERATED KEY REFERENCE -->\n"

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tcpf_core.scenario import load_scenario
 from tcpf_gcs.cli import EXIT_FAIL, EXIT_OK
+from tcpf_gcs.cli.gcs_common import assumption3_verdict
 from tcpf_gcs.lockstep import run_lockstep
 
 __all__ = ["register"]
@@ -31,11 +32,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-mission-s", type=float, help="stop at this mission time (default 1.5·t_f)"
     )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="fly a schedule that violates the Assumption 3 it claims (refused otherwise)",
+    )
     p.set_defaults(handler=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
+    result, verdict = assumption3_verdict(sc)
+    if result is not None and not result.holds:
+        print(f"simulate: {verdict}")
+        if not args.force:
+            print(
+                "simulate: refused (the schedule does not meet its claim); --force flies it anyway"
+            )
+            return EXIT_FAIL
+        print("simulate: WARNING: flying a schedule that violates its claim (--force)")
     out = (
         Path(args.out)
         if args.out
